@@ -1,0 +1,114 @@
+"""Grasp models by name, and the exported-model checkpoint format.
+
+Exported model directory (written by `save`, by `python -m hrg_jax.convert` and by training's
+export): DIR/model.json with keys "model", "input_channels", "input", "overrides",
+"width_scale", "source" (plus any extras), and DIR/variables/, an orbax checkpoint of
+{"params", "batch_stats"}. `load(DIR)` reads it back as a jitted predictor.
+"""
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
+from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register
+
+__all__ = ["get", "names", "param_count", "register", "save", "load", "load_variables", "Predictor",
+           "INPUT_CHANNELS", "WIDTH_SCALE"]
+
+# Input modes and their channel counts (channel order depth, R, G, B for rgbd).
+INPUT_CHANNELS = {"d": 1, "rgb": 3, "rgbd": 4}
+WIDTH_SCALE = 150.0  # width map = opening px / 150 (REFERENCE §1); recorded with each checkpoint
+
+
+def save(
+    directory: str | Path,
+    name: str,
+    input_channels: int,
+    variables: Mapping[str, Any],
+    *,
+    input_mode: str,
+    overrides: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write model.json and the orbax variables of a model to `directory`; returns it."""
+    import orbax.checkpoint as ocp
+
+    directory = Path(directory).resolve()
+    overrides = dict(overrides or {})
+    module = get(name, input_channels=input_channels, **overrides)  # validates name and overrides
+    expected = jax.tree_util.tree_map(lambda a: a.shape, abstract_variables(module, input_channels))
+    got = jax.tree_util.tree_map(lambda a: tuple(a.shape), dict(variables))
+    if expected != got:
+        raise ValueError(f"save: variables do not match model {name!r} with overrides {overrides}")
+    if input_mode not in INPUT_CHANNELS or INPUT_CHANNELS[input_mode] != input_channels:
+        raise ValueError(f"save: input mode {input_mode!r} does not have {input_channels} channels")
+    spec = {"model": name, "input_channels": input_channels, "input": input_mode,
+            "overrides": overrides, "width_scale": WIDTH_SCALE, "source": ""}
+    spec.update(extra or {})
+    directory.mkdir(parents=True, exist_ok=True)
+    ckpt = ocp.StandardCheckpointer()
+    ckpt.save(directory / "variables", dict(variables), force=True)
+    ckpt.wait_until_finished()
+    (directory / "model.json").write_text(json.dumps(spec, indent=2, sort_keys=True) + "\n")
+    return directory
+
+
+def read_spec(directory: str | Path) -> dict[str, Any]:
+    """The model.json of an exported model directory, with a clear error when absent."""
+    path = Path(directory) / "model.json"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} not found: load() expects an exported model directory (model.json + variables/), "
+            "as written by hrg_jax.models.save, python -m hrg_jax.convert or training's export"
+        )
+    spec = json.loads(path.read_text())
+    missing = {"model", "input_channels", "overrides"} - set(spec)
+    if missing:
+        raise ValueError(f"{path}: missing keys {sorted(missing)}")
+    return spec
+
+
+def load_variables(directory: str | Path) -> tuple[dict[str, Any], nn.Module, dict[str, Any]]:
+    """(spec, module, variables) of an exported model directory (the extension point for other
+    directory layouts: anything that yields the same triple can feed `Predictor`)."""
+    import orbax.checkpoint as ocp
+
+    directory = Path(directory).resolve()
+    spec = read_spec(directory)
+    module = get(spec["model"], input_channels=spec["input_channels"], **spec["overrides"])
+    target = abstract_variables(module, spec["input_channels"])
+    variables = ocp.StandardCheckpointer().restore(directory / "variables", target)
+    return spec, module, dict(variables)
+
+
+class Predictor:
+    """Jitted evaluation-mode `predict(images_nhwc) -> {pos, cos, sin, width}` (raw outputs)."""
+
+    def __init__(self, module: nn.Module, variables: Mapping[str, Any], spec: Mapping[str, Any]) -> None:
+        self.module, self.variables, self.spec = module, dict(variables), dict(spec)
+        self._apply = jax.jit(lambda v, x: module.apply(v, x, train=False))
+
+    def __call__(self, images: Any) -> dict[str, jax.Array]:
+        """Predict the four maps for a batch of NHWC float images."""
+        x = jnp.asarray(images, jnp.float32)
+        if x.ndim == 3:
+            raise ValueError(f"predict: expected NHWC with a batch axis, got shape {x.shape}")
+        return self._apply(self.variables, x)
+
+    @property
+    def num_params(self) -> int:
+        """Learnable parameters."""
+        return count(self.variables["params"])
+
+
+def load(directory: str | Path) -> Predictor:
+    """Load an exported model directory as a jitted `Predictor`."""
+    spec, module, variables = load_variables(directory)
+    return Predictor(module, variables, spec)
