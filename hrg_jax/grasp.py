@@ -1,0 +1,214 @@
+"""Grasp rectangles, training target maps and decoding of network maps (paper §II-A).
+
+A rectangle is a float array whose last axis holds ``(row, col, angle, length, width)``:
+centre in pixels, angle in radians in [-pi/2, pi/2), ``length`` the gripper opening and
+``width`` the jaw size, both in pixels. The angle is counter-clockwise on the image as
+displayed (rows grow downward), so the opening direction is
+``(d_row, d_col) = (-sin angle, cos angle)``: the convention of GG-CNN and the Jacquard
+loaders. Pixel ``(i, j)`` has its centre at coordinates ``(i, j)``.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+# REFERENCE §1: width target = opening in pixels, clipped to [0, 150], divided by 150
+# (GG-CNN, HRG-Net). Recorded with each checkpoint so a model is decoded with its own scale.
+WIDTH_SCALE = 150.0
+
+# REFERENCE §1: post-processing of the network maps.
+Q_SIGMA = 2.0
+WIDTH_SIGMA = 1.0
+MIN_DISTANCE = 20
+THRESHOLD = 0.2
+
+Array = Any  # numpy or jax array
+
+
+def _xp(x: Array) -> Any:
+    """numpy for numpy inputs, jax.numpy for jax arrays and tracers."""
+    return jnp if isinstance(x, jax.Array) else np
+
+
+def wrap_angle(angle: Array) -> Array:
+    """Wrap angles (radians) into [-pi/2, pi/2): a grasp is symmetric under a half turn."""
+    xp = _xp(angle)
+    return xp.mod(angle + math.pi / 2, math.pi) - math.pi / 2
+
+
+def rect_to_corners(rect: Array) -> Array:
+    """Corners ``[..., 4, 2]`` as (row, col); edge 0->1 is a jaw, edge 1->2 the opening."""
+    xp = _xp(rect)
+    rect = xp.asarray(rect)
+    row, col, angle, length, width = (rect[..., i] for i in range(5))
+    open_dir = xp.stack([-xp.sin(angle), xp.cos(angle)], axis=-1)  # along the opening
+    jaw_dir = xp.stack([xp.cos(angle), xp.sin(angle)], axis=-1)  # along a jaw
+    centre = xp.stack([row, col], axis=-1)
+    half_l = (length / 2)[..., None] * open_dir
+    half_w = (width / 2)[..., None] * jaw_dir
+    corners = [
+        centre - half_l - half_w,
+        centre - half_l + half_w,
+        centre + half_l + half_w,
+        centre + half_l - half_w,
+    ]
+    return xp.stack(corners, axis=-2)
+
+
+def corners_to_rect(corners: Array) -> Array:
+    """Rectangles ``[..., 5]`` from (row, col) corners in Cornell order (edge 0->1 a jaw)."""
+    xp = _xp(corners)
+    corners = xp.asarray(corners)
+    centre = corners.mean(axis=-2)
+    jaw = corners[..., 1, :] - corners[..., 0, :]
+    opening = corners[..., 2, :] - corners[..., 1, :]
+    length = xp.sqrt((opening**2).sum(-1))
+    width = xp.sqrt((jaw**2).sum(-1))
+    # Opening direction (d_row, d_col) = (-sin a, cos a)  =>  a = atan2(-d_row, d_col).
+    angle = wrap_angle(xp.arctan2(-opening[..., 0], opening[..., 1]))
+    return xp.stack([centre[..., 0], centre[..., 1], angle, length, width], axis=-1)
+
+
+def draw_targets(
+    rects: np.ndarray, shape: tuple[int, int], width_scale: float = WIDTH_SCALE
+) -> dict[str, np.ndarray]:
+    """Target maps ``pos, cos, sin, width`` (float32 [H, W]) from rectangles ``[G, 5]``.
+
+    REFERENCE §1: each rectangle fills its centre third (same centre and angle, length/3,
+    same jaw width) with Q=1, cos 2θ, sin 2θ and length/width_scale clipped to [0, 1]; later
+    rectangles overwrite earlier ones. A pixel is filled when its centre lies inside (edges
+    included); the centre pixel is always filled, so even a tiny rectangle leaves a peak.
+    Non-finite or non-positive rectangles are ignored.
+    """
+    height, width = shape
+    maps = {k: np.zeros((height, width), np.float32) for k in ("pos", "cos", "sin", "width")}
+    rects = np.asarray(rects, np.float64).reshape(-1, 5)
+    for row, col, angle, length, jaw in rects:
+        if not (np.isfinite([row, col, angle, length, jaw]).all() and length > 0 and jaw > 0):
+            continue
+        open_dir = np.array([-np.sin(angle), np.cos(angle)])
+        jaw_dir = np.array([np.cos(angle), np.sin(angle)])
+        half = np.abs(open_dir) * length / 6 + np.abs(jaw_dir) * jaw / 2  # bbox half-extent
+        r0, r1 = max(int(np.ceil(row - half[0] - 1e-9)), 0), min(int(np.floor(row + half[0] + 1e-9)), height - 1)
+        c0, c1 = max(int(np.ceil(col - half[1] - 1e-9)), 0), min(int(np.floor(col + half[1] + 1e-9)), width - 1)
+        inside = np.zeros((max(r1 - r0 + 1, 0), max(c1 - c0 + 1, 0)), bool)
+        if inside.size:
+            rr, cc = np.meshgrid(np.arange(r0, r1 + 1) - row, np.arange(c0, c1 + 1) - col, indexing="ij")
+            along = rr * open_dir[0] + cc * open_dir[1]
+            across = rr * jaw_dir[0] + cc * jaw_dir[1]
+            inside = (np.abs(along) <= length / 6 + 1e-9) & (np.abs(across) <= jaw / 2 + 1e-9)
+        values = (1.0, np.cos(2 * angle), np.sin(2 * angle), min(max(length / width_scale, 0.0), 1.0))
+        for key, value in zip(("pos", "cos", "sin", "width"), values):
+            if inside.size:
+                maps[key][r0 : r1 + 1, c0 : c1 + 1][inside] = value
+            ri, ci = int(round(row)), int(round(col))
+            if 0 <= ri < height and 0 <= ci < width:
+                maps[key][ri, ci] = value
+    return maps
+
+
+def _gaussian_kernel(sigma: float) -> np.ndarray:
+    """1-D Gaussian taps, truncated at 4 sigma (as scikit-image's `gaussian`)."""
+    radius = int(4.0 * sigma + 0.5)
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    return (k / k.sum()).astype(np.float32)
+
+
+def gaussian_blur(image: jax.Array, sigma: float) -> jax.Array:
+    """Separable Gaussian smoothing of an [H, W] map, edges replicated ('nearest')."""
+    taps = _gaussian_kernel(sigma)
+    radius = len(taps) // 2
+    out = image.astype(jnp.float32)
+    for axis in (0, 1):
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (radius, radius)
+        padded = jnp.pad(out, pad, mode="edge")
+        n = out.shape[axis]
+        out = sum(
+            float(t) * jax.lax.slice_in_dim(padded, i, i + n, axis=axis) for i, t in enumerate(taps)
+        )
+    return out
+
+
+class Decoded(NamedTuple):
+    """Top-n grasps of one image: rectangles [P, 5], validity [P], smoothed quality [P]."""
+
+    rects: jax.Array
+    valid: jax.Array
+    scores: jax.Array
+
+
+def decode_with_scores(
+    pos: jax.Array,
+    cos: jax.Array,
+    sin: jax.Array,
+    width: jax.Array,
+    *,
+    max_grasps: int = 1,
+    min_distance: int = MIN_DISTANCE,
+    threshold: float = THRESHOLD,
+    width_scale: float = WIDTH_SCALE,
+) -> Decoded:
+    """Decode one image's maps [H, W] into its best ``max_grasps`` rectangles (pure, jit/vmap).
+
+    REFERENCE §1: smooth Q (sigma 2), cos/sin (sigma 2) and width (sigma 1); angle =
+    atan2(sin, cos)/2 of the smoothed maps (smoothing the angle itself breaks at the wrap);
+    peaks are local maxima of Q over a (2d+1)^2 window above ``threshold``, taken greedily in
+    order of Q with no two closer than ``min_distance`` (Chebyshev). Rectangle length = width
+    map x width_scale, jaw = length / 2. Slots without a peak have ``valid=False``.
+    """
+    q = gaussian_blur(pos, Q_SIGMA)
+    angle_map = jnp.arctan2(gaussian_blur(sin, Q_SIGMA), gaussian_blur(cos, Q_SIGMA)) / 2
+    length_map = gaussian_blur(width, WIDTH_SIGMA) * width_scale
+    height, wid = q.shape
+    q_safe = jnp.where(jnp.isfinite(q), q, -jnp.inf)
+    window = 2 * min_distance + 1
+    local_max = jax.lax.reduce_window(
+        q_safe, -jnp.inf, jax.lax.max, (window, window), (1, 1), "SAME"
+    )
+    candidates = (q_safe >= local_max) & (q_safe > threshold)
+    score = jnp.where(candidates, q_safe, -jnp.inf).reshape(-1)
+    rows = jnp.arange(height)[:, None]
+    cols = jnp.arange(wid)[None, :]
+
+    def pick(score: jax.Array, _: None) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
+        idx = jnp.argmax(score)
+        best = score[idx]
+        r, c = idx // wid, idx % wid
+        near = (jnp.abs(rows - r) <= min_distance) & (jnp.abs(cols - c) <= min_distance)
+        score = jnp.where(near.reshape(-1), -jnp.inf, score)
+        return score, (idx, best)
+
+    _, (idxs, best) = jax.lax.scan(pick, score, None, length=max_grasps)
+    r, c = idxs // wid, idxs % wid
+    length = length_map.reshape(-1)[idxs]
+    angle = wrap_angle(angle_map.reshape(-1)[idxs])
+    valid = jnp.isfinite(best) & jnp.isfinite(length) & jnp.isfinite(angle)
+    rects = jnp.stack(
+        [r.astype(jnp.float32), c.astype(jnp.float32), angle, length, length / 2], axis=-1
+    )
+    rects = jnp.where(valid[:, None], rects, 0.0)
+    return Decoded(rects, valid, jnp.where(valid, best, 0.0))
+
+
+def decode(
+    pos: jax.Array,
+    cos: jax.Array,
+    sin: jax.Array,
+    width: jax.Array,
+    **kwargs: Any,
+) -> tuple[jax.Array, jax.Array]:
+    """Top-n rectangles ``[P, 5]`` and validity ``[P]`` of one image (see decode_with_scores)."""
+    out = decode_with_scores(pos, cos, sin, width, **kwargs)
+    return out.rects, out.valid
+
+
+def decode_batch(outputs: dict[str, jax.Array], **kwargs: Any) -> Decoded:
+    """Decode a batch of network outputs ``{pos, cos, sin, width}`` of shape [N, H, W]."""
+    fn = lambda p, c, s, w: decode_with_scores(p, c, s, w, **kwargs)
+    return jax.vmap(fn)(outputs["pos"], outputs["cos"], outputs["sin"], outputs["width"])

@@ -1,0 +1,164 @@
+"""Grasp representation: corners, target maps, decoding (paper §II-A, REFERENCE §1)."""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hrg_jax.grasp import (
+    WIDTH_SCALE,
+    corners_to_rect,
+    decode,
+    decode_batch,
+    decode_with_scores,
+    draw_targets,
+    gaussian_blur,
+    rect_to_corners,
+    wrap_angle,
+)
+from hrg_jax.metrics import grasp_correct
+
+
+def test_wrap_angle_range_and_values() -> None:
+    a = np.array([-math.pi / 2, math.pi / 2, math.pi, 3.0, -3.0, 0.1])
+    w = wrap_angle(a)
+    assert np.all(w >= -math.pi / 2) and np.all(w < math.pi / 2)
+    np.testing.assert_allclose(w, [-math.pi / 2, -math.pi / 2, 0.0, 3.0 - math.pi, math.pi - 3.0, 0.1], atol=1e-12)
+
+
+def test_opening_direction_convention() -> None:
+    # angle = +pi/4 is counter-clockwise on the displayed image: the opening points up-right.
+    rect = np.array([50.0, 50.0, math.pi / 4, 20.0, 4.0])
+    c = rect_to_corners(rect)
+    opening = c[2] - c[1]
+    jaw = c[1] - c[0]
+    np.testing.assert_allclose(np.linalg.norm(opening), 20.0)
+    np.testing.assert_allclose(np.linalg.norm(jaw), 4.0)
+    unit = opening / 20.0
+    np.testing.assert_allclose(unit, [-math.sin(math.pi / 4), math.cos(math.pi / 4)], atol=1e-12)
+    assert unit[0] < 0 and unit[1] > 0  # row decreases (up), col increases (right)
+
+
+def test_corners_roundtrip_numpy_and_jax() -> None:
+    rng = np.random.default_rng(0)
+    rects = np.stack(
+        [rng.uniform(0, 200, 100), rng.uniform(0, 200, 100), rng.uniform(-math.pi / 2, math.pi / 2, 100),
+         rng.uniform(1, 100, 100), rng.uniform(1, 100, 100)], -1)
+    back = corners_to_rect(rect_to_corners(rects))
+    np.testing.assert_allclose(back[:, [0, 1, 3, 4]], rects[:, [0, 1, 3, 4]], atol=1e-9)
+    np.testing.assert_allclose(np.cos(2 * back[:, 2]), np.cos(2 * rects[:, 2]), atol=1e-9)
+    back_j = jax.jit(lambda r: corners_to_rect(rect_to_corners(r)))(jnp.asarray(rects, jnp.float32))
+    np.testing.assert_allclose(np.asarray(back_j), back, atol=1e-3)
+    # Any cyclic shift by two corners (the other jaw first) is the same rectangle.
+    shifted = corners_to_rect(np.roll(rect_to_corners(rects), 2, axis=-2))
+    np.testing.assert_allclose(shifted, back, atol=1e-9)
+
+
+def test_draw_targets_centre_third_and_values() -> None:
+    rect = np.array([[30.0, 40.0, 0.0, 30.0, 6.0]])  # horizontal opening, 30 px long, jaws 6 px
+    maps = draw_targets(rect, (64, 80))
+    pos = maps["pos"]
+    rows, cols = np.nonzero(pos)
+    # centre third: |d_col| <= 5, |d_row| <= 3
+    assert cols.min() == 35 and cols.max() == 45
+    assert rows.min() == 27 and rows.max() == 33
+    np.testing.assert_allclose(maps["cos"][pos > 0], 1.0)
+    np.testing.assert_allclose(maps["sin"][pos > 0], 0.0, atol=1e-7)
+    np.testing.assert_allclose(maps["width"][pos > 0], 30.0 / WIDTH_SCALE)
+    assert maps["pos"].dtype == np.float32
+
+
+def test_draw_targets_overwrite_clip_and_bad_rects() -> None:
+    rects = np.array(
+        [[20.0, 20.0, 0.0, 60.0, 10.0],
+         [20.0, 20.0, math.pi / 4, 400.0, 10.0],  # later overwrites; width clipped to 1
+         [np.nan, 5.0, 0.0, 5.0, 5.0],
+         [10.0, 10.0, 0.0, 0.0, 5.0]])
+    maps = draw_targets(rects, (40, 40))
+    assert maps["width"][20, 20] == 1.0
+    np.testing.assert_allclose(maps["sin"][20, 20], 1.0, atol=1e-6)  # sin(2*pi/4)
+    assert maps["pos"][10, 10] == 0.0  # zero-length rectangle ignored
+    # a sub-pixel rectangle still marks its centre pixel
+    tiny = draw_targets(np.array([[7.2, 9.4, 0.3, 0.5, 0.5]]), (16, 16))
+    assert tiny["pos"].sum() == 1.0 and tiny["pos"][7, 9] == 1.0
+
+
+def test_gaussian_blur_matches_reference_and_preserves_mass() -> None:
+    img = np.zeros((41, 41), np.float32)
+    img[20, 20] = 1.0
+    out = np.asarray(gaussian_blur(jnp.asarray(img), 2.0))
+    np.testing.assert_allclose(out.sum(), 1.0, atol=1e-5)
+    x = np.arange(-20, 21)
+    g = np.exp(-0.5 * (x / 2.0) ** 2)
+    g /= g[np.abs(x) <= 8].sum()
+    expected = np.outer(g, g) * (np.abs(x)[:, None] <= 8) * (np.abs(x)[None, :] <= 8)
+    np.testing.assert_allclose(out, expected, atol=1e-6)
+
+
+def _decode_and_score(rects: np.ndarray, shape: tuple[int, int], max_grasps: int) -> tuple[np.ndarray, np.ndarray]:
+    maps = draw_targets(rects, shape)
+    out = jax.jit(lambda m: decode(**m, max_grasps=max_grasps))({k: jnp.asarray(v) for k, v in maps.items()})
+    return np.asarray(out[0]), np.asarray(out[1])
+
+
+@pytest.mark.parametrize("angle", [-1.5, -0.7, 0.0, 0.4, 1.2, math.pi / 2 - 1e-3])
+def test_decode_of_encode_single_rect_is_correct(angle: float) -> None:
+    rect = np.array([[40.0, 52.0, angle, 45.0, 18.0]])
+    pred, valid = _decode_and_score(rect, (96, 112), max_grasps=1)
+    assert valid[0]
+    np.testing.assert_allclose(pred[0, :2], rect[0, :2], atol=1.0)
+    diff = abs(wrap_angle(pred[0, 2] - angle))
+    assert diff < math.radians(3)
+    np.testing.assert_allclose(pred[0, 3], 45.0, rtol=0.05)
+    correct = grasp_correct(pred[None], valid[None], rect[None].astype(np.float32), np.ones((1, 1), bool))
+    assert bool(correct[0])
+
+
+def test_decode_of_encode_multiple_rects_finds_each() -> None:
+    rects = np.array([[25.0, 25.0, 0.3, 40.0, 12.0], [90.0, 30.0, -1.0, 30.0, 15.0], [60.0, 100.0, 1.3, 50.0, 20.0]])
+    pred, valid = _decode_and_score(rects, (128, 128), max_grasps=5)
+    assert valid.sum() == 3  # exactly three peaks, the other slots invalid
+    for r in rects:
+        ok = grasp_correct(pred[None], valid[None], r[None, None].astype(np.float32), np.ones((1, 1), bool))
+        assert bool(ok[0]), f"no decoded grasp matches {r}"
+    assert np.all(pred[~valid] == 0)
+
+
+def test_decode_threshold_min_distance_and_order() -> None:
+    pos = np.zeros((64, 64), np.float32)
+    pos[10:15, 10:15] = 0.9
+    pos[10:15, 20:25] = 0.8  # within min_distance of the first: suppressed
+    pos[50:55, 50:55] = 0.6
+    pos[50:55, 5:10] = 0.05  # below threshold
+    z = np.zeros_like(pos)
+    out = decode_with_scores(jnp.asarray(pos), jnp.asarray(z + 1), jnp.asarray(z), jnp.asarray(z + 0.2), max_grasps=4)
+    valid = np.asarray(out.valid)
+    assert valid.tolist() == [True, True, False, False]
+    scores = np.asarray(out.scores)
+    assert scores[0] > scores[1] > 0.2
+    rects = np.asarray(out.rects)
+    assert abs(rects[0, 0] - 12) <= 1 and abs(rects[0, 1] - 12) <= 2
+    assert abs(rects[1, 0] - 52) <= 1 and abs(rects[1, 1] - 52) <= 1
+    np.testing.assert_allclose(rects[:2, 3], 0.2 * WIDTH_SCALE, rtol=1e-5)
+    np.testing.assert_allclose(rects[:2, 4], 0.1 * WIDTH_SCALE, rtol=1e-5)
+
+
+def test_decode_no_peak_and_nan_maps_are_invalid() -> None:
+    z = jnp.zeros((32, 32))
+    _, valid = decode(z, z, z, z, max_grasps=2)
+    assert not np.asarray(valid).any()
+    nan = jnp.full((32, 32), jnp.nan)
+    rects, valid = decode(nan, nan, nan, nan, max_grasps=2)
+    assert not np.asarray(valid).any() and np.isfinite(np.asarray(rects)).all()
+
+
+def test_decode_batch_vmap_shapes() -> None:
+    rng = np.random.default_rng(1)
+    maps = {k: jnp.asarray(rng.uniform(0, 1, (3, 48, 48)).astype(np.float32)) for k in ("pos", "cos", "sin", "width")}
+    out = jax.jit(lambda m: decode_batch(m, max_grasps=4))(maps)
+    assert out.rects.shape == (3, 4, 5) and out.valid.shape == (3, 4) and out.scores.shape == (3, 4)
+    single = decode_with_scores(maps["pos"][1], maps["cos"][1], maps["sin"][1], maps["width"][1], max_grasps=4)
+    np.testing.assert_allclose(np.asarray(out.rects[1]), np.asarray(single.rects), atol=1e-5)
