@@ -1,0 +1,168 @@
+"""Closed-loop grasp controller pieces: DLS IK, Cartesian servo, grasp plans (paper §III-C)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from sim import robot
+
+LIMITS = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
+MIN_TCP_Z = 0.015  # keep the pads (6 mm below the TCP) off the table
+GRASP_DEPTH = 0.02  # close this far below the object's top surface
+
+
+@struct.dataclass
+class Plan:
+    """A world-frame grasp: TCP position, opening yaw, opening (m), reliability."""
+
+    xyz: jax.Array  # [3]
+    psi: jax.Array  # [] direction the fingers open along, world yaw
+    opening: jax.Array  # []
+    quality: jax.Array  # [] Q at the grasp (oracle: 1)
+    valid: jax.Array  # [] bool
+
+
+@struct.dataclass
+class CtrlState:
+    """Cartesian command (x, y, z, psi), the latest plan (followed) and the most reliable one."""
+
+    cart: jax.Array  # [4]
+    latest: Plan
+    best: Plan
+
+
+def rot_des(psi: jax.Array) -> jax.Array:
+    """Top-down hand rotation: z axis down, fingers opening along world yaw psi."""
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    return jnp.array([[-s, c, 0.0], [c, s, 0.0], [0.0, 0.0, -1.0]])
+
+
+def hand_psi(q: jax.Array) -> jax.Array:
+    """World yaw of the finger opening axis (hand y) at joints q."""
+    _, rot = robot.fk(q)
+    return jnp.arctan2(rot[1, 1], rot[0, 1])
+
+
+def nearest_psi(psi: jax.Array, ref: jax.Array) -> jax.Array:
+    """psi or psi + pi (the gripper is symmetric), whichever is closer to ref."""
+    return ref + (psi - ref + jnp.pi / 2) % jnp.pi - jnp.pi / 2
+
+
+def _residual(q: jax.Array, p_des: jax.Array, r_des: jax.Array) -> jax.Array:
+    pos, rot = robot.fk(q)
+    rot_err = 0.5 * jnp.sum(jnp.cross(rot.T, r_des.T), axis=0)
+    return jnp.concatenate([pos - p_des, rot_err])
+
+
+def ik_step(q: jax.Array, p_des: jax.Array, psi: jax.Array, damping: float = 0.05,
+            max_dq: float = 0.08) -> jax.Array:
+    """One damped-least-squares step of q toward the top-down pose (p_des, psi)."""
+    r_des = rot_des(psi)
+    res = _residual(q, p_des, r_des)
+    jac = jax.jacfwd(_residual)(q, p_des, r_des)  # [6, 7]
+    # small pull toward the ready pose keeps the redundant elbow near a well-conditioned posture
+    pull = 0.02 * (q - jnp.asarray(robot.READY_Q, jnp.float32)).at[6].set(0.0)
+    hess = jac.T @ jac + damping ** 2 * jnp.eye(7)
+    dq = -jnp.linalg.solve(hess, jac.T @ res + 0.02 * pull)
+    dq = jnp.clip(dq, -max_dq, max_dq)
+    return jnp.clip(q + dq, LIMITS[:, 0] + 1e-3, LIMITS[:, 1] - 1e-3)
+
+
+def solve_ik(q0: jax.Array, p_des: jax.Array, psi: jax.Array, iters: int = 60) -> jax.Array:
+    """Joint angles reaching the top-down pose (p_des, psi) from q0."""
+    step = lambda q, _: (ik_step(q, p_des, psi, max_dq=0.2), None)
+    return jax.lax.scan(step, q0, None, length=iters)[0]
+
+
+def servo(cart: jax.Array, goal: jax.Array, max_xy: float, max_z: float,
+          max_psi: float) -> jax.Array:
+    """Move the Cartesian command (x, y, z, psi) toward goal, rate-limited per step."""
+    dxy = goal[:2] - cart[:2]
+    norm = jnp.linalg.norm(dxy)
+    dxy = dxy * jnp.minimum(1.0, max_xy / jnp.maximum(norm, 1e-9))
+    dz = jnp.clip(goal[2] - cart[2], -max_z, max_z)
+    dpsi = jnp.clip(nearest_psi(goal[3], cart[3]) - cart[3], -max_psi, max_psi)
+    return cart + jnp.concatenate([dxy, dz[None], dpsi[None]])
+
+
+def empty_plan(xyz: jax.Array, psi: jax.Array) -> Plan:
+    """An invalid plan that keeps the hand where it is."""
+    return Plan(xyz, psi, jnp.asarray(robot.FINGER_MAX * 2), jnp.asarray(-1.0), jnp.asarray(False))
+
+
+def merge(ctrl: CtrlState, new: Plan) -> CtrlState:
+    """Follow the newest valid plan; keep the most reliable one for the final grasp (§III-C)."""
+    pick = lambda a, b, c: jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
+    latest = pick(new, ctrl.latest, new.valid)
+    best = pick(new, ctrl.best, new.valid & (new.quality >= ctrl.best.quality))
+    return ctrl.replace(latest=latest, best=best)
+
+
+def oracle_plan(obj_pos: jax.Array, obj_mat: jax.Array, half: jax.Array) -> Plan:
+    """The true object pose as a grasp: close across its shorter horizontal side."""
+    narrow_x = half[0] <= half[1]
+    axis = jnp.where(narrow_x, obj_mat[:, 0], obj_mat[:, 1])
+    psi = jnp.arctan2(axis[1], axis[0])
+    opening = 2 * jnp.where(narrow_x, half[0], half[1])
+    top = obj_pos[2] + half[2]
+    z = jnp.clip(top - GRASP_DEPTH, MIN_TCP_Z, None)
+    return Plan(jnp.array([obj_pos[0], obj_pos[1], z]), psi, opening, jnp.asarray(1.0),
+                jnp.asarray(True))
+
+
+def grip_open(plan: Plan) -> jax.Array:
+    """Finger command before closing: the planned opening plus margin, at most fully open."""
+    return jnp.clip(plan.opening / 2 + 0.015, 0.02, robot.FINGER_MAX)
+
+
+def approach_goal(ctrl: CtrlState, look: jax.Array, pregrasp: float) -> jax.Array:
+    """Descent goal (x, y, z, psi): steer toward `look`, down to pregrasp above the latest plan."""
+    p = ctrl.latest
+    z = jnp.where(p.valid, p.xyz[2] + pregrasp, ctrl.cart[2])
+    return jnp.concatenate([look, jnp.maximum(z, MIN_TCP_Z)[None], p.psi[None]])
+
+
+def control_step(ctrl: CtrlState, q_cmd: jax.Array, goal: jax.Array, max_xy: jax.Array,
+                 max_z: jax.Array, max_psi: jax.Array) -> tuple[CtrlState, jax.Array]:
+    """Servo the Cartesian command toward goal, then one IK step: (ctrl, joint command)."""
+    cart = servo(ctrl.cart, goal, max_xy, max_z, max_psi)
+    return ctrl.replace(cart=cart), ik_step(q_cmd, cart[:3], cart[3])
+
+
+def final_phases(cfg: "SimConfigLike", best: Plan) -> list[tuple[jax.Array, int, float, jax.Array]]:
+    """After the last viewpoint: (goal, steps, rate m/step, finger command) of descend, close,
+    lift and hold, aligned to the most reliable plan (paper §III-C)."""
+    dt = cfg.control_dt
+    goal = jnp.concatenate([best.xyz, best.psi[None]])
+    lift = goal.at[2].add(cfg.lift_height)
+    lift_rate = cfg.lift_height / max(cfg.lift_steps * 0.7, 1.0)
+    closed = jnp.zeros_like(best.opening)
+    return [
+        (goal, cfg.descend_steps, cfg.final_speed * dt, grip_open(best)),
+        (goal, cfg.close_steps, cfg.final_speed * dt, closed),
+        (lift, cfg.lift_steps, lift_rate, closed),
+        (lift, cfg.hold_steps, lift_rate, closed),
+    ]
+
+
+def initial_ctrl(q_start: jax.Array) -> CtrlState:
+    """Controller state at the start pose: command = current TCP, no plan yet."""
+    tcp, _ = robot.fk(q_start)
+    psi = hand_psi(q_start)
+    plan = empty_plan(tcp, psi)
+    return CtrlState(jnp.concatenate([tcp, psi[None]]), plan, plan)
+
+
+SimConfigLike = object  # sim.env.SimConfig (not imported: env imports nothing from here)
+MAX_PSI_RATE = 2.0  # rad/s yaw rate of the hand
+
+
+def start_pose(start_height: float) -> np.ndarray:
+    """Arm joints with the TCP at (0, 0, start_height), pointing down (computed once, numpy)."""
+    q0 = jnp.asarray(robot.READY_Q, jnp.float32)
+    psi = hand_psi(q0)
+    q = jax.jit(solve_ik, static_argnames="iters")(q0, jnp.array([0.0, 0.0, start_height]), psi,
+                                                   iters=200)
+    return np.asarray(q)

@@ -1,0 +1,125 @@
+"""One jitted batched closed-loop grasp episode: vmap(envs) x scan(control) x scan(physics)."""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from mujoco import mjx
+
+from sim import controller as C
+from sim import env as E
+from sim import robot
+
+
+@dataclasses.dataclass(frozen=True)
+class Perception:
+    """A viewpoint -> plan: `observe_mjx(m, d)` (or sim.native's C twin) then the shared
+    `plan(obs, params, net) -> (Plan, look_xy)`; look_xy is where the descent steers."""
+
+    observe_mjx: Callable[[mjx.Model, mjx.Data], Any]
+    plan: Callable[[Any, E.Params, Any], tuple[C.Plan, jax.Array]]
+    body: int  # oracle target body (object 0)
+    kind: str  # "oracle" | "network"
+
+
+def oracle_perception(body: int) -> Perception:
+    """Plans from the true pose of object 0 (--mode oracle: a ceiling, and for tests)."""
+
+    def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        return d.xpos[body], d.xmat[body]
+
+    def plan(obs: tuple[jax.Array, jax.Array], params: E.Params, _: Any) -> tuple[C.Plan, jax.Array]:
+        p = C.oracle_plan(obs[0], obs[1], params.half[0])
+        return p, p.xyz[:2]
+
+    return Perception(observe, plan, body, "oracle")
+
+
+def make_episode(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, *,
+                 open_loop: bool = False) -> Callable[..., dict[str, jax.Array]]:
+    """Pure single-env episode fn(model, params, q_start, net_args) -> outcome dict."""
+    dt = cfg.control_dt
+    fast = cfg.approach_speed * dt
+    max_psi = C.MAX_PSI_RATE * dt
+
+    def episode(m: mjx.Model, params: E.Params, q_start: jax.Array, net: Any) -> dict[str, jax.Array]:
+        state = E.reset(m, params, q_start, qadr)
+        ctrl = C.initial_ctrl(q_start)
+
+        def control(carry: tuple, goal: jax.Array, rate: float, grip: jax.Array) -> tuple:
+            state, ctrl = carry
+            ctrl, q = C.control_step(ctrl, state.q_cmd, goal, rate, rate, max_psi)
+            return E.physics_step(m, state, q, grip, cfg.substeps), ctrl
+
+        def perceive(state: E.State, ctrl: C.CtrlState, look: jax.Array) -> tuple:
+            plan, look_new = perception.plan(perception.observe_mjx(m, state.data), params, net)
+            return C.merge(ctrl, plan), jnp.where(plan.valid, look_new, look)
+
+        def approach(carry: tuple, _: None) -> tuple[tuple, None]:
+            state, ctrl, look = carry
+            goal = C.approach_goal(ctrl, look, cfg.pregrasp_offset)
+            state, ctrl = control((state, ctrl), goal, fast, jnp.asarray(robot.FINGER_MAX))
+            return (state, ctrl, look), None
+
+        def view(carry: tuple, _: None) -> tuple[tuple, jax.Array]:
+            state, ctrl, look = carry
+            if not open_loop:  # paper §III-C: call the network again at each new viewpoint
+                ctrl, look = perceive(state, ctrl, look)
+            carry, _ = jax.lax.scan(approach, (state, ctrl, look), None, length=cfg.steps_per_view)
+            return carry, ctrl.latest.xyz
+
+        look = ctrl.cart[:2]
+        if open_loop:  # --mode open: predict once at z_max, then execute blind
+            ctrl, look = perceive(state, ctrl, look)
+        (state, ctrl, _), view_xyz = jax.lax.scan(view, (state, ctrl, look), None, length=cfg.views)
+
+        carry = (state, ctrl)
+        for goal, steps, rate, grip in C.final_phases(cfg, ctrl.best):
+            body = lambda c, _, g=goal, r=rate, f=grip: (control(c, g, r, f), None)
+            carry = jax.lax.scan(body, carry, None, length=steps)[0]
+        state, ctrl = carry
+        return outcome(state, ctrl, qadr, cfg) | {"view_xyz": view_xyz}
+
+    return episode
+
+
+def outcome(state: E.State, ctrl: C.CtrlState, qadr: np.ndarray, cfg: E.SimConfig) -> dict[str, jax.Array]:
+    """Per-env result of an episode (shared by the MJX and native paths)."""
+    dz = E.object_heights(state, qadr) - state.obj_z0
+    best = ctrl.best
+    return {
+        "success": E.success(state, qadr, cfg),
+        "failed": state.failed,
+        "lift_dz": jnp.max(dz),
+        "opening": E.finger_opening(state),
+        "grasp_xyz": best.xyz,
+        "grasp_psi": best.psi,
+        "grasp_opening": best.opening,
+        "grasp_quality": best.quality,
+        "grasp_valid": best.valid,
+    }
+
+
+def make_rollout(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, in_axes: Any, *,
+                 open_loop: bool = False) -> Callable[..., dict[str, jax.Array]]:
+    """The whole batch as one jitted fn(batched_model, params[B], q_start, net_args)."""
+    episode = make_episode(cfg, qadr, perception, open_loop=open_loop)
+    return jax.jit(jax.vmap(episode, in_axes=(in_axes, 0, None, None)))
+
+
+def env_sharding() -> NamedSharding:
+    """Shard a leading env axis over all local devices."""
+    return NamedSharding(Mesh(np.array(jax.local_devices()), ("env",)), PartitionSpec("env"))
+
+
+def shard_envs(model: mjx.Model, in_axes: Any, params: E.Params) -> tuple[mjx.Model, E.Params]:
+    """Place batched model fields and params env-sharded over local devices (issue 6 §4)."""
+    sh = env_sharding()
+    if len(sh.mesh.devices.ravel()) == 1:
+        return model, params
+    fields = {f: jax.device_put(getattr(model, f), sh) for f in E.RANDOMISED_FIELDS}
+    return model.tree_replace(fields), jax.device_put(params, sh)
