@@ -1,0 +1,73 @@
+"""Datasets for hrg-jax: Jacquard, Cornell and the built-in synthetic set, one loader for all.
+
+Entry points: ``build_dataset`` (what training calls) and ``Loader``; CLIs
+``hrg_jax.data.synthetic``, ``hrg_jax.data.cornell_depth`` and ``hrg_jax.data.inspect``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from hrg_jax.data.base import DatasetError, RawSample
+from hrg_jax.data.cornell import DEFAULT_CROP, CornellSource, cornell_folds
+from hrg_jax.data.dataset import GraspDataset
+from hrg_jax.data.jacquard import JacquardSource, split_by_object
+from hrg_jax.data.loader import Loader
+from hrg_jax.data.preprocess import input_channels, normalise_depth, normalise_rgb
+
+KINDS = ("synthetic", "jacquard", "cornell")
+__all__ = ["DatasetError", "RawSample", "CornellSource", "JacquardSource", "GraspDataset", "Loader",
+           "build_dataset", "open_source", "cornell_folds", "split_by_object", "input_channels",
+           "normalise_depth", "normalise_rgb", "KINDS"]
+
+
+def open_source(kind: str, data_dir: str | Path | None, *, depth: str = "perfect", skip_bad: bool = False,
+                cache_dir: str | Path = "workdir/data", synthetic_num: int = 2000, synthetic_size: int = 224,
+                seed: int = 0) -> JacquardSource | CornellSource:
+    """A dataset reader; ``synthetic`` without ``data_dir`` generates (or reuses) a cached set."""
+    if kind == "cornell":
+        return CornellSource(_need(data_dir, kind), skip_bad)
+    if kind == "jacquard":
+        return JacquardSource(_need(data_dir, kind), depth, skip_bad)
+    if kind == "synthetic":
+        if data_dir is None:
+            from hrg_jax.data import synthetic  # imports MuJoCo: only when needed
+
+            data_dir = synthetic.ensure(cache_dir, synthetic_num, seed, synthetic.RenderConfig(size=synthetic_size))
+        return JacquardSource(data_dir, depth, skip_bad)
+    raise ValueError(f"dataset kind must be one of {KINDS}, got {kind!r}")
+
+
+def _need(data_dir: str | Path | None, kind: str) -> Path:
+    """The data folder, or a clear error when a real dataset was asked for without one."""
+    if data_dir is None:
+        raise ValueError(f"--dataset {kind} needs a data folder (it cannot be downloaded here); "
+                         "leave --dataset unset to use the built-in synthetic data")
+    return Path(data_dir)
+
+
+def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *, input_mode: str = "rgbd",
+                  output_size: int = 224, depth: str = "perfect", crop: str = "center",
+                  crop_size: int | None = None, split: str = "image", fold: int = 0, n_folds: int = 5,
+                  seed: int = 0, skip_bad: bool = False, cache_dir: str | Path = "workdir/data",
+                  synthetic_num: int = 2000, synthetic_size: int = 224,
+                  zoom_range: tuple[float, float] = (0.5, 1.0)) -> tuple[GraspDataset, GraspDataset]:
+    """(train, validation) datasets; the split follows REFERENCE §3.
+
+    Jacquard / synthetic: 90/10 by sorted object folder. Cornell: fold ``fold`` of
+    ``n_folds``-fold cross-validation, ``split`` = ``image`` or ``object``, seeded by ``seed``,
+    with a centred crop of ``crop_size`` (default 360 px) unless ``crop='label_center'``.
+    """
+    src = open_source(kind, data_dir, depth=depth, skip_bad=skip_bad, cache_dir=cache_dir,
+                      synthetic_num=synthetic_num, synthetic_size=synthetic_size, seed=seed)
+    meta = {"dataset": kind, "data_dir": str(getattr(src, "root", data_dir))}
+    if kind == "cornell":
+        train_idx, val_idx = cornell_folds(src, n_folds, split, seed)[fold]
+        crop_size = DEFAULT_CROP if crop_size is None else crop_size
+        meta.update(split=f"{split}-wise", fold=fold, n_folds=n_folds)
+    else:
+        train_idx, val_idx = split_by_object(src.objects)
+        meta.update(split="object folders 90/10", depth=depth)
+    common = dict(output_size=output_size, input_mode=input_mode, crop=crop, crop_size=crop_size,
+                  zoom_range=zoom_range)
+    return (GraspDataset(src, train_idx, meta=dict(meta), **common),
+            GraspDataset(src, val_idx, meta=dict(meta), **common))

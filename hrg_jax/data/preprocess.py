@@ -1,0 +1,90 @@
+"""Input preprocessing shared by training, evaluation and the simulator (REFERENCE §4).
+
+Depth: fill holes, subtract the image's mean, clip to [-1, 1]. RGB: /255 minus the image's
+mean. Channel order for rgbd: depth, R, G, B. The crop is a square centred on the image
+centre unless the user asks for the public code's label-centred crop, which leaks the label
+position into the input (REFERENCE §3) and is therefore logged and recorded.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+from hrg_jax.data.augment import IDENTITY, Augmentation, crop_resize, rot90_image, rot90_rects, \
+    window_rects, zoom_window
+
+log = logging.getLogger("hrg_jax.data")
+INPUT_MODES: dict[str, int] = {"d": 1, "rgb": 3, "rgbd": 4}
+CROPS: tuple[str, ...] = ("center", "label_center")
+
+
+def input_channels(mode: str) -> int:
+    """Number of input channels of an input mode (d, rgb, rgbd)."""
+    if mode not in INPUT_MODES:
+        raise ValueError(f"input mode must be one of {sorted(INPUT_MODES)}, got {mode!r}")
+    return INPUT_MODES[mode]
+
+
+def normalise_depth(depth: Any, xp: Any = np) -> Any:
+    """REFERENCE §4: depth minus its per-image mean, clipped to [-1, 1]; works on [...,H,W]."""
+    depth = xp.asarray(depth, dtype=xp.float32)
+    return xp.clip(depth - xp.mean(depth, axis=(-2, -1), keepdims=True), -1.0, 1.0)
+
+
+def normalise_rgb(rgb: Any, xp: Any = np) -> Any:
+    """REFERENCE §4: RGB [...,H,W,3] / 255 minus the per-image mean."""
+    x = xp.asarray(rgb, dtype=xp.float32) / 255.0
+    return x - xp.mean(x, axis=(-3, -2, -1), keepdims=True)
+
+
+def fill_depth_holes(depth: np.ndarray) -> np.ndarray:
+    """Replace invalid depth (<= 0 or non-finite, e.g. stereo holes) by the farthest valid depth."""
+    bad = ~np.isfinite(depth) | (depth <= 0)
+    if not bad.any():
+        return depth
+    fill = float(depth[~bad].max()) if (~bad).any() else 0.0
+    return np.where(bad, fill, depth).astype(np.float32)
+
+
+def crop_window(shape: tuple[int, int], crop: str = "center", crop_size: int | None = None,
+                rects: np.ndarray | None = None) -> tuple[int, int, int]:
+    """Square window (top, left, size): centred on the image, or on the labels' mean if asked."""
+    h, w = shape
+    size = min(h, w) if crop_size is None else int(crop_size)
+    if crop == "center":
+        return (h - size) // 2, (w - size) // 2, size
+    if crop == "label_center":  # public-code behaviour; leaks the label position (REFERENCE §3)
+        cy, cx = np.asarray(rects)[:, :2].mean(axis=0) if rects is not None and len(rects) else (h / 2, w / 2)
+        top = int(np.clip(round(cy - size / 2), 0, max(h - size, 0)))
+        left = int(np.clip(round(cx - size / 2), 0, max(w - size, 0)))
+        return top, left, size
+    raise ValueError(f"crop must be one of {CROPS}, got {crop!r}")
+
+
+def warn_label_crop(crop: str) -> bool:
+    """Log a warning when the crop leaks label positions; returns whether it does."""
+    if crop == "label_center":
+        log.warning("crop='label_center' centres each input on its labels' mean (the public code's "
+                    "crop): test inputs leak the label position; results are flagged label_leak=True")
+        return True
+    return False
+
+
+def prepare(rgb: np.ndarray | None, depth: np.ndarray | None, rects: np.ndarray, *,
+            output_size: int = 224, input_mode: str = "rgbd", crop: str = "center",
+            crop_size: int | None = None, aug: Augmentation = IDENTITY) -> tuple[np.ndarray, np.ndarray]:
+    """Network input [S,S,C] float32 and rectangles [G,5] in its pixels, after augmentation."""
+    input_channels(input_mode)
+    src = depth if depth is not None else rgb
+    window = zoom_window(crop_window(src.shape[:2], crop, crop_size, rects), aug.zoom)
+    chans = []
+    if input_mode in ("d", "rgbd"):
+        d = crop_resize(fill_depth_holes(np.asarray(depth, np.float32)), window, output_size)
+        chans.append(normalise_depth(d)[..., None])
+    if input_mode in ("rgb", "rgbd"):
+        chans.append(normalise_rgb(crop_resize(rgb, window, output_size)))
+    image = rot90_image(np.concatenate(chans, axis=-1), aug.k_rot)
+    out_rects = rot90_rects(window_rects(rects, window, output_size), aug.k_rot, output_size)
+    return image.astype(np.float32, copy=False), out_rects
