@@ -1,0 +1,188 @@
+"""Models: registry, parameter counts, a smoke run of every model, and PyTorch numerics
+(BatchNorm, bilinear resize, transposed convolution, HRG-Net in training mode)."""
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hrg_jax import models
+from hrg_jax.models import layers
+
+torch = pytest.importorskip("torch")
+F = torch.nn.functional
+
+
+def nchw(x: np.ndarray) -> "torch.Tensor":
+    return torch.from_numpy(np.ascontiguousarray(x)).permute(0, 3, 1, 2)
+
+
+def nhwc(t: "torch.Tensor") -> np.ndarray:
+    return t.detach().permute(0, 2, 3, 1).numpy()
+
+
+# --- registry and counts ------------------------------------------------------------------
+
+@pytest.mark.parametrize("channels, overrides, expected", [
+    (4, {}, 65_860_035), (1, {}, 65_858_307), (4, {"layer_fusion": False}, 65_329_155)])
+def test_hrgnet_w48_param_counts_match_the_paper(channels: int, overrides: dict, expected: int) -> None:
+    assert models.param_count("hrgnet_w48", input_channels=channels, **overrides) == expected
+
+
+def test_small_hrnet_counts_are_hrnets() -> None:
+    assert 1.4e6 < models.param_count("hrgnet_w18_small", 4) < 1.7e6
+    assert 3.7e6 < models.param_count("hrgnet_w18_small_v2", 4) < 4.1e6
+    assert models.param_count("hrgnet_tiny", 4) < 300_000
+    assert 1.8e6 < models.param_count("grconvnet", 4) < 2.0e6  # REFERENCE §5: ~1.9M
+
+
+def test_registry_errors_are_clear() -> None:
+    with pytest.raises(KeyError, match="registered models: .*hrgnet_w48"):
+        models.get("hrgnet_w99")
+    with pytest.raises(ValueError, match="unknown override.*'layer_fusion'"):
+        models.get("hrgnet_tiny", 4, layer_fusoin=False)
+    with pytest.raises(ValueError, match="input_channels"):
+        models.get("ggcnn", input_channels=2)
+    m = models.get("ggcnn", 1)
+    with pytest.raises(ValueError, match="1 channels"):
+        m.init(jax.random.key(0), jnp.zeros((1, 24, 24, 4)))
+
+
+def test_overrides_reach_the_config() -> None:
+    fused = models.get("hrgnet_tiny", 4)
+    plain = models.get("hrgnet_tiny", 4, layer_fusion=False, widths=[8, 16, 24, 32])
+    assert plain.config.widths == (8, 16, 24, 32)
+    shapes = lambda m: models.registry.abstract_variables(m, 4)["params"]["last_layer.0"]["kernel"].shape  # noqa: E731
+    assert shapes(fused)[2] == sum(fused.config.widths) and shapes(plain)[2] == 8
+
+
+# --- every registered model runs under jit ----------------------------------------------------
+
+@pytest.mark.parametrize("name", models.names())
+def test_every_model_builds_and_runs_under_jit(name: str) -> None:
+    m = models.get(name, input_channels=3)
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 32, 32, 3)), jnp.float32)
+
+    def run(key: jax.Array, x: jax.Array) -> tuple[dict, dict]:
+        v = m.init(key, x, train=False)
+        ev = m.apply(v, x, train=False)
+        tr, _ = m.apply(v, x, train=True, mutable=["batch_stats"])
+        return ev, tr
+
+    if name == "hrgnet_w48":  # 65.9M parameters: trace shapes only (its code is w18's, which runs)
+        outs = jax.eval_shape(run, jax.random.key(0), x)
+    else:
+        outs = jax.jit(run)(jax.random.key(0), x)
+    for out in outs:
+        assert sorted(out) == ["cos", "pos", "sin", "width"]
+        for v in out.values():
+            assert v.shape == (2, 32, 32) and v.dtype == jnp.float32
+            if name != "hrgnet_w48":
+                assert bool(jnp.all(jnp.isfinite(v)))
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("hrgnet_tiny", {}), ("ggcnn", {}), ("grconvnet", {"channel_size": 4, "num_res_blocks": 1}),
+    ("fcn", {"channels": (4, 8, 8), "num_blocks": 1}), ("unet", {"features": (4, 8)})])
+def test_outputs_at_input_resolution_for_odd_sizes(name: str, overrides: dict) -> None:
+    m = models.get(name, 1, **overrides)
+    x = jax.ShapeDtypeStruct((1, 37, 46, 1), jnp.float32)
+    out = jax.eval_shape(lambda x: m.apply(m.init(jax.random.key(0), x), x), x)
+    assert {k: v.shape for k, v in out.items()} == {k: (1, 37, 46) for k in layers.HEADS}
+
+
+# --- PyTorch numerics ---------------------------------------------------------------------------
+
+def test_batchnorm_matches_torch_in_training_and_evaluation() -> None:
+    rng = np.random.default_rng(1)
+    xs = [rng.normal(2.0, 3.0, size=(3, 5, 4, 6)).astype(np.float32) for _ in range(2)]
+    bn_t = torch.nn.BatchNorm2d(6, momentum=0.1, eps=1e-5)
+    with torch.no_grad():
+        bn_t.weight.copy_(torch.linspace(0.5, 1.5, 6))
+        bn_t.bias.copy_(torch.linspace(-1, 1, 6))
+    bn = layers.BatchNorm()
+    v = bn.init(jax.random.key(0), xs[0], train=False)
+    v = {"params": {"scale": jnp.linspace(0.5, 1.5, 6), "bias": jnp.linspace(-1, 1, 6)},
+         "batch_stats": v["batch_stats"]}
+    bn_t.train()
+    for x in xs:  # two steps: running stats use PyTorch's unbiased variance
+        y, upd = bn.apply(v, x, train=True, mutable=["batch_stats"])
+        v = {**v, **upd}
+        np.testing.assert_allclose(np.asarray(y), nhwc(bn_t(nchw(x))), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(v["batch_stats"]["mean"]), bn_t.running_mean.numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(v["batch_stats"]["var"]), bn_t.running_var.numpy(), rtol=1e-5)
+    bn_t.eval()
+    np.testing.assert_allclose(np.asarray(bn.apply(v, xs[0], train=False)), nhwc(bn_t(nchw(xs[0]))), atol=1e-5)
+
+
+@pytest.mark.parametrize("src, dst", [((7, 7), (56, 56)), ((5, 3), (13, 11)), ((2, 2), (4, 4)),
+                                      ((16, 16), (5, 5)), ((13, 9), (7, 4)), ((12, 12), (6, 6))])
+def test_bilinear_resize_matches_torch_align_corners_false(src: tuple, dst: tuple) -> None:
+    x = np.random.default_rng(2).normal(size=(2, *src, 3)).astype(np.float32)
+    ref = nhwc(F.interpolate(nchw(x), size=dst, mode="bilinear", align_corners=False))
+    np.testing.assert_allclose(np.asarray(layers.resize_bilinear(jnp.asarray(x), dst)), ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("k, s, p, op, n", [(3, 2, 1, 1, 5), (5, 2, 2, 1, 6), (9, 3, 3, 1, 4), (4, 2, 1, 0, 5),
+                                            (4, 2, 2, 1, 7), (2, 2, 0, 0, 3), (9, 1, 4, 0, 6), (3, 1, 0, 0, 4)])
+def test_conv_transpose_matches_torch(k: int, s: int, p: int, op: int, n: int) -> None:
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(2, n, n + 1, 3)).astype(np.float32)
+    t = torch.nn.ConvTranspose2d(3, 5, k, s, p, output_padding=op)
+    layer = layers.ConvTranspose(5, k, s, p, op)
+    v = {"params": {"kernel": jnp.asarray(t.weight.detach().numpy().transpose(2, 3, 1, 0)),
+                    "bias": jnp.asarray(t.bias.detach().numpy())}}
+    assert jax.tree_util.tree_map(jnp.shape, layer.init(jax.random.key(0), x)) == jax.tree_util.tree_map(jnp.shape, v)
+    ref = nhwc(t(nchw(x)))
+    np.testing.assert_allclose(np.asarray(layer.apply(v, x)), ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("k, s, n", [(3, 2, 8), (3, 2, 7), (9, 3, 20), (4, 2, 9), (5, 2, 10)])
+def test_strided_conv_padding_matches_torch(k: int, s: int, n: int) -> None:
+    x = np.random.default_rng(4).normal(size=(1, n, n, 2)).astype(np.float32)
+    p = (k - 1) // 2 if k != 4 else 1
+    t = torch.nn.Conv2d(2, 3, k, s, p)
+    layer = layers.conv(3, k, s, p, name="c")
+    v = {"params": {"kernel": jnp.asarray(t.weight.detach().numpy().transpose(2, 3, 1, 0)),
+                    "bias": jnp.asarray(t.bias.detach().numpy())}}
+    np.testing.assert_allclose(np.asarray(layer.apply(v, x)), nhwc(t(nchw(x))), atol=1e-5)
+
+
+def test_hrgnet_training_step_matches_torch() -> None:
+    """Train-mode forward (batch statistics) and the running-statistics update of a whole HRG-Net."""
+    from torch_ref import randomise_bn, torch_model
+    from hrg_jax.convert import to_variables
+
+    torch.manual_seed(0)
+    net = randomise_bn(torch_model("hrgnet_tiny", 4)).train()
+    m = models.get("hrgnet_tiny", 4)
+    v = to_variables({k: t.numpy() for k, t in net.state_dict().items()}, m, 4)
+    x = np.random.default_rng(5).normal(size=(2, 32, 32, 4)).astype(np.float32)
+    out, upd = jax.jit(lambda v, x: m.apply(v, x, train=True, mutable=["batch_stats"]))(v, x)
+    ref = net(nchw(x))
+    for k in layers.HEADS:
+        np.testing.assert_allclose(np.asarray(out[k]), ref[k].detach().numpy(), atol=1e-4)
+    after = to_variables({k: t.numpy() for k, t in net.state_dict().items()}, m, 4)["batch_stats"]
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5), upd["batch_stats"], after)
+
+
+# --- exported model format -----------------------------------------------------------------------
+
+def test_save_and_load_roundtrip(tmp_path) -> None:
+    m = models.get("hrgnet_tiny", 1, layer_fusion=False)
+    x = jnp.asarray(np.random.default_rng(6).normal(size=(1, 32, 32, 1)), jnp.float32)
+    v = m.init(jax.random.key(1), x)
+    models.save(tmp_path / "exp", "hrgnet_tiny", 1, v, input_mode="d", overrides={"layer_fusion": False})
+    spec = json.loads((tmp_path / "exp" / "model.json").read_text())
+    assert spec["width_scale"] == 150.0 and spec["overrides"] == {"layer_fusion": False}
+    pred = models.load(tmp_path / "exp")
+    assert pred.spec["input"] == "d" and pred.module == m
+    ref = m.apply(v, x, train=False)
+    out = pred(np.asarray(x))
+    for k in layers.HEADS:
+        np.testing.assert_array_equal(np.asarray(out[k]), np.asarray(ref[k]))
+    with pytest.raises(FileNotFoundError, match="model.json"):
+        models.load(tmp_path)
