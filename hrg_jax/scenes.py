@@ -461,7 +461,9 @@ def grasp_candidates(scene: Scene, spacing: float = 0.004) -> GraspSet:
     finger = in_jaw & below & (np.abs(np.abs(a) - half_open - ft / 2) <= ft / 2 + cl)
     palm = ((np.abs(a) <= c.hand_half_extent[0] + cl) & (np.abs(b) <= c.hand_half_extent[1] + cl)
             & (h >= c.finger_length - c.finger_tip_below - cl))
-    between = in_jaw & below & (np.abs(a) <= half_open) & (own[None, :] != g[:, 6:7])
+    # Nothing may lie between the open fingers except the grasped object within its opening.
+    beyond_faces = (own[None, :] != g[:, 6:7]) | (np.abs(a) > g[:, 4:5] / 2 + cl)
+    between = in_jaw & below & (np.abs(a) <= half_open) & beyond_faces
     ok = ~np.any(finger | palm | between, axis=1)
     ok &= g[:, 2] - c.finger_tip_below >= TABLE_TOP_Z + c.clearance - 1e-9  # fingers above table
     g = g[ok]
