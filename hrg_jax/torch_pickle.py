@@ -10,6 +10,7 @@ builtins.eval, subprocess.Popen, ...) or to torch/numpy internals are refused.
 """
 from __future__ import annotations
 
+import _compat_pickle
 import collections
 import pickle
 import struct
@@ -160,6 +161,10 @@ class RestrictedUnpickler(pickle.Unpickler):
         self.source, self.load_storage = source, load_storage
 
     def find_class(self, module: str, name: str) -> Any:
+        # Protocol 2 pickles name Python 2 modules (__builtin__, copy_reg): map them first.
+        if (module, name) in _compat_pickle.NAME_MAPPING:
+            module, name = _compat_pickle.NAME_MAPPING[(module, name)]
+        module = _compat_pickle.IMPORT_MAPPING.get(module, module)
         if (module, name) in _SAFE:
             return _SAFE[(module, name)]
         if module == "torch" and name in STORAGE_DTYPES:
@@ -167,7 +172,7 @@ class RestrictedUnpickler(pickle.Unpickler):
         if module.startswith(_INERT_TORCH) or (module == "torch" and name in _INERT_TORCH_NAMES):
             return placeholder_class(module, name)
         top = module.split(".")[0]
-        if top in sys.stdlib_module_names or top in ("torch", "numpy", "ml_dtypes", "jax", "hrg_jax"):
+        if top in sys.stdlib_module_names or top in ("torch", "numpy"):
             raise UnsafePickleError(
                 f"refusing to load {self.source}: pickle references {module}.{name} (only tensors, "
                 "plain containers and model classes, which are never imported, are allowed)"
@@ -175,6 +180,8 @@ class RestrictedUnpickler(pickle.Unpickler):
         return placeholder_class(module, name)  # the authors' classes, yacs configs, ...
 
     def persistent_load(self, pid: Any) -> Any:
+        if isinstance(pid, tuple) and len(pid) == 4 and pid[0] == "module":
+            return pid[1]  # legacy format: (module, class, source file, source); source never run
         if not (isinstance(pid, tuple) and pid and pid[0] == "storage" and len(pid) >= 5):
             raise UnsafePickleError(f"refusing to load {self.source}: unexpected persistent id {pid!r}")
         storage_type, key, _location, numel = pid[1:5]
