@@ -118,7 +118,7 @@ def test_malicious_pickle_is_refused_without_running(kind: str, legacy: bool, tm
     marker = tmp_path / "pwned"
     payload = {"os.system": _Evil(os.system, f"touch {marker}"),
                "builtins.exec": _Evil(exec, f"open({str(marker)!r}, 'w').close()"),
-               "subprocess": _Evil(subprocess.call, f"touch {marker}")}[kind]
+               "subprocess": _Evil(subprocess.getoutput, f"touch {marker}")}[kind]
     path = tmp_path / "evil.pt"
     if legacy:
         path.write_bytes(pickle.dumps(0x1950A86A20F9469CFC6C, protocol=2) + pickle.dumps(payload, protocol=2))
