@@ -1,0 +1,124 @@
+"""Eye-in-hand depth camera (mjx.ray over pixels) and network perception -> world grasp plans."""
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from hrg_jax import camera as hcam
+from hrg_jax import grasp as hgrasp
+from hrg_jax.data import preprocess
+from sim import controller as C
+from sim import robot
+from sim.rollout import Perception
+
+# The robot's geoms (group ROBOT_GROUP) are invisible to the depth camera, as the dataset's
+# scenes have no robot in view; the table plane and objects are group 0.
+GEOMGROUP = tuple(0 if g == robot.ROBOT_GROUP else 1 for g in range(6))
+CAMERA = "wrist"
+
+
+def intrinsics(size: int) -> hcam.CameraIntrinsics:
+    """Square wrist-camera intrinsics shared with the dataset generator (fovy 58 deg)."""
+    return hcam.CameraIntrinsics(size, size, hcam.DEFAULT_FOVY_DEG)
+
+
+def depth_mjx(m: mjx.Model, d: mjx.Data, cam: int, intr: hcam.CameraIntrinsics) -> jax.Array:
+    """z-depth image [H, W] (m) by mjx.ray vmapped over the pixels; misses -> 0."""
+    dirs_cam = jnp.asarray(hcam.ray_directions_camera(intr), jnp.float32)
+    vecs = dirs_cam.reshape(-1, 3) @ d.cam_xmat[cam].T
+    dist, _ = jax.vmap(lambda v: mjx.ray(m, d, d.cam_xpos[cam], v, GEOMGROUP))(vecs)
+    return hcam.depth_from_ranges(dist.reshape(intr.height, intr.width), dirs_cam, xp=jnp)
+
+
+def depth_native(m: mujoco.MjModel, d: mujoco.MjData, cam: int, intr: hcam.CameraIntrinsics) -> np.ndarray:
+    """The same z-depth image with native mj_multiRay (for sim.native and the cross-check)."""
+    dirs_cam = hcam.ray_directions_camera(intr).astype(np.float64)
+    vecs = dirs_cam.reshape(-1, 3) @ d.cam_xmat[cam].reshape(3, 3).T
+    n = vecs.shape[0]
+    geomid, dist = np.zeros(n, np.int32), np.zeros(n)
+    group = np.asarray(GEOMGROUP, np.uint8)
+    mujoco.mj_multiRay(m, d, d.cam_xpos[cam].copy(), vecs.ravel(), group, 1, -1, geomid, dist,
+                       None, n, 50.0)
+    return hcam.depth_from_ranges(dist.reshape(intr.height, intr.width), dirs_cam).astype(np.float32)
+
+
+def network_input(depth: jax.Array) -> jax.Array:
+    """[H, W] z-depth -> [H, W, 1] input preprocessed exactly as training (REFERENCE §4)."""
+    bad = ~jnp.isfinite(depth) | (depth <= 0)  # holes -> farthest valid depth (as fill_depth_holes)
+    far = jnp.max(jnp.where(bad, 0.0, depth))
+    depth = jnp.where(bad, far, depth)
+    return preprocess.normalise_depth(depth, xp=jnp)[..., None]
+
+
+def pixel_to_world(row: jax.Array, col: jax.Array, z: jax.Array, cam_pos: jax.Array,
+                   cam_mat: jax.Array, intr: hcam.CameraIntrinsics) -> jax.Array:
+    """World point of pixel (row, col) at z-depth z (inverse of hrg_jax.camera.project_points)."""
+    x = (col + 0.5 - intr.cx) / intr.fx * z
+    y = -(row + 0.5 - intr.cy) / intr.fy * z
+    return cam_pos + cam_mat @ jnp.stack([x, y, -z])
+
+
+def plan_from_rect(rect: jax.Array, score: jax.Array, valid: jax.Array, depth: jax.Array,
+                   cam_pos: jax.Array, cam_mat: jax.Array, intr: hcam.CameraIntrinsics) -> C.Plan:
+    """Rectangle (row, col, angle, length_px, width_px) + depth -> world-frame grasp plan."""
+    row, col, angle, length = rect[0], rect[1], rect[2], rect[3]
+    r = jnp.clip(row.astype(jnp.int32), 0, intr.height - 1)
+    c = jnp.clip(col.astype(jnp.int32), 0, intr.width - 1)
+    z = depth[r, c]
+    top = pixel_to_world(row, col, z, cam_pos, cam_mat, intr)
+    # CONTRACTS: opening direction on the image (d_row, d_col) = (-sin a, cos a), i.e. camera
+    # (x, y) = (cos a, sin a); its world yaw is the finger opening yaw psi
+    v = cam_mat @ jnp.stack([jnp.cos(angle), jnp.sin(angle), 0.0])
+    psi = jnp.arctan2(v[1], v[0])
+    opening = length * z / intr.fx
+    xyz = top.at[2].set(jnp.maximum(top[2] - C.GRASP_DEPTH, C.MIN_TCP_Z))
+    ok = valid & (z > 0) & jnp.all(jnp.isfinite(xyz))
+    return C.Plan(xyz, psi, opening, jnp.where(ok, score, -1.0), ok)
+
+
+def entropy_look(q: jax.Array, depth: jax.Array, cam_pos: jax.Array, cam_mat: jax.Array,
+                 intr: hcam.CameraIntrinsics) -> jax.Array:
+    """--viewpoint entropy: world xy of the Q map's low-entropy, high-quality centroid (the
+    active-perception rule of Multi-View Picking, simplified: no information-gain raycasting)."""
+    p = jnp.clip(hgrasp.gaussian_blur(q, hgrasp.Q_SIGMA), 1e-4, 1 - 1e-4)
+    ent = -(p * jnp.log(p) + (1 - p) * jnp.log(1 - p)) / jnp.log(2.0)
+    w = p * (1.0 - ent)
+    w = w / jnp.maximum(jnp.sum(w), 1e-9)
+    rows, cols = jnp.meshgrid(jnp.arange(intr.height), jnp.arange(intr.width), indexing="ij")
+    r, c = jnp.sum(w * rows), jnp.sum(w * cols)
+    z = depth[jnp.clip(r.astype(jnp.int32), 0, intr.height - 1), jnp.clip(c.astype(jnp.int32), 0, intr.width - 1)]
+    return pixel_to_world(r, c, z, cam_pos, cam_mat, intr)[:2]
+
+
+def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int, body: int, *,
+                       viewpoint: str = "follow", width_scale: float = hgrasp.WIDTH_SCALE,
+                       min_distance: int = hgrasp.MIN_DISTANCE,
+                       threshold: float = hgrasp.THRESHOLD) -> Perception:
+    """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan."""
+    if viewpoint not in ("follow", "entropy"):
+        raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
+    min_distance = max(1, round(min_distance * intr.height / 224))  # 20 px at 224 (REFERENCE §1)
+
+    def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:
+        return depth_mjx(m, d, cam, intr), d.cam_xpos[cam], d.cam_xmat[cam].reshape(3, 3)
+
+    def plan(obs: tuple, params: Any, net_vars: Any) -> tuple[C.Plan, jax.Array]:
+        depth, cam_pos, cam_mat = obs
+        out = module.apply(net_vars, network_input(depth)[None], train=False)
+        maps = {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
+        dec = hgrasp.decode_with_scores(maps["pos"], maps["cos"], maps["sin"], maps["width"],
+                                        max_grasps=1, min_distance=min_distance,
+                                        threshold=threshold, width_scale=width_scale)
+        p = plan_from_rect(dec.rects[0], dec.scores[0], dec.valid[0], depth, cam_pos, cam_mat, intr)
+        look = p.xyz[:2]
+        if viewpoint == "entropy":
+            look = entropy_look(maps["pos"], depth, cam_pos, cam_mat, intr)
+        return p, look
+
+    return Perception(observe, plan, body, "network")

@@ -1,0 +1,90 @@
+"""Eye-in-hand camera and network-in-the-loop tests (issue 6 §7): depth vs mj_multiRay, runs."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+import hrg_jax.models as models
+from hrg_jax import camera as hcam
+from sim import camera as cam
+from sim import controller as C
+from sim import env as E
+from sim import rollout as R
+
+SIZE = 32
+
+
+def _scene(num_objects: int = 2) -> tuple[mujoco.MjModel, mujoco.MjData, E.SimConfig]:
+    cfg = E.SimConfig(num_objects=num_objects)
+    m = E.build_model(cfg)
+    d = mujoco.MjData(m)
+    _, _, qadr = E.object_ids(m, num_objects)
+    params = E.sample_params(jax.random.key(3), cfg)
+    d.qpos[:] = np.asarray(E.initial_qpos(m.nq, jnp.asarray(C.start_pose(0.3)), params, qadr))
+    mujoco.mj_forward(m, d)
+    return m, d, cfg
+
+
+def test_depth_matches_native_multiray() -> None:
+    """mjx.ray depth over the pixels equals native mj_multiRay depth, objects visible."""
+    m, d, _ = _scene()
+    intr = cam.intrinsics(SIZE)
+    cid = m.camera(cam.CAMERA).id
+    native = cam.depth_native(m, d, cid, intr)
+    ours = jax.jit(cam.depth_mjx, static_argnums=(2, 3))(mjx.put_model(m), mjx.put_data(m, d), cid, intr)
+    np.testing.assert_allclose(np.asarray(ours), native, atol=1e-4)
+    assert native.min() > 0.1 and native.max() - native.min() > 0.02  # objects stand out
+    # a pixel's back-projection lands on the table or an object top (z >= 0)
+    r, c = np.unravel_index(np.argmax(native), native.shape)
+    p = cam.pixel_to_world(jnp.float32(r), jnp.float32(c), jnp.float32(native[r, c]),
+                           jnp.asarray(d.cam_xpos[cid]), jnp.asarray(d.cam_xmat[cid].reshape(3, 3)), intr)
+    assert abs(float(p[2])) < 1e-3
+
+
+def test_plan_from_rect_round_trip() -> None:
+    """A projected world grasp decodes back to its world centre, yaw and opening."""
+    intr = cam.intrinsics(64)
+    cam_pos, cam_rot = hcam.topdown_camera((0.01, -0.02, 0.4), yaw=0.3)
+    centre = np.array([0.03, 0.01, 0.05])
+    psi, opening = 0.7, 0.05
+    tip = centre + 0.5 * opening * np.array([np.cos(psi), np.sin(psi), 0])
+    row, col, z = hcam.project_points(np.stack([centre, tip]), cam_pos, cam_rot, intr)
+    angle = np.arctan2(-(row[1] - row[0]), col[1] - col[0])  # CONTRACTS: (d_row, d_col) = (-sin, cos)
+    length = 2 * np.hypot(row[1] - row[0], col[1] - col[0])
+    depth = jnp.full((64, 64), z[0], jnp.float32)
+    rect = jnp.array([row[0], col[0], angle, length, length / 2], jnp.float32)
+    plan = cam.plan_from_rect(rect, jnp.float32(0.9), jnp.bool_(True), depth, jnp.asarray(cam_pos),
+                              jnp.asarray(cam_rot), intr)
+    np.testing.assert_allclose(np.asarray(plan.xyz[:2]), centre[:2], atol=3e-3)  # pixel rounding
+    assert abs(float(plan.xyz[2]) - (centre[2] - C.GRASP_DEPTH)) < 1e-3
+    assert abs(float(C.nearest_psi(plan.psi, jnp.float32(psi))) - psi) < 1e-3
+    assert abs(float(plan.opening) - opening) < 1e-3 and bool(plan.valid)
+
+
+def test_closed_loop_with_untrained_model_runs() -> None:
+    """The closed loop (follow) and the entropy rule run under jit with an untrained tiny HRG-Net."""
+    cfg = E.SimConfig(views=2, steps_per_view=2, descend_steps=3, close_steps=2, lift_steps=2,
+                      hold_steps=2)
+    mj = E.build_model(cfg)
+    bodies, geoms, qadr = E.object_ids(mj, 1)
+    m = mjx.put_model(mj)
+    module = models.get("hrgnet_tiny", input_channels=1)
+    variables = module.init(jax.random.key(0), jnp.zeros((1, SIZE, SIZE, 1)), train=False)
+    params = jax.vmap(lambda k: E.sample_params(k, cfg))(jax.random.split(jax.random.key(0), 2))
+    mb, in_axes = E.batch_model(m, params, bodies, geoms)
+    intr = cam.intrinsics(SIZE)
+    perception = cam.network_perception(module, intr, mj.camera(cam.CAMERA).id, int(bodies[0]))
+    fn = R.make_rollout(cfg, qadr, perception, in_axes)
+    out = jax.device_get(fn(mb, params, jnp.asarray(C.start_pose(cfg.start_height)), variables))
+    assert out["success"].shape == (2,) and not out["failed"].any()
+    assert np.all(np.isfinite(out["grasp_xyz"])) and out["view_xyz"].shape == (2, 2, 3)
+    # entropy rule: same plan, a finite look point on the table
+    ent = cam.network_perception(module, intr, 0, 0, viewpoint="entropy")
+    d = mujoco.MjData(mj)
+    mujoco.mj_forward(mj, d)
+    obs = (jnp.full((SIZE, SIZE), 0.5), jnp.asarray(d.cam_xpos[0]), jnp.asarray(d.cam_xmat[0].reshape(3, 3)))
+    plan, look = jax.jit(ent.plan)(obs, None, variables)
+    assert look.shape == (2,) and np.all(np.isfinite(np.asarray(look)))
