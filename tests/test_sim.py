@@ -108,3 +108,16 @@ def test_nan_in_one_env_leaves_others_untouched(oracle_batch: dict) -> None:
     assert not out["failed"][others].any()
     for key in ("success", "lift_dz", "opening", "grasp_xyz"):
         np.testing.assert_array_equal(out[key][others], b["out"][key][others])
+
+
+def test_native_physics_agrees_with_mjx(oracle_batch: dict) -> None:
+    """mujoco.rollout (C) physics with the same controller gives the same oracle outcomes."""
+    from sim import native
+
+    b = oracle_batch
+    mj = E.build_model(CFG)
+    out = native.run_native(CFG, mj, b["params"], np.asarray(b["q0"]),
+                            R.oracle_perception(int(b["bodies"][0])))
+    np.testing.assert_array_equal(out["success"], b["out"]["success"])
+    np.testing.assert_allclose(out["lift_dz"], b["out"]["lift_dz"], atol=0.01)
+    np.testing.assert_allclose(out["grasp_xyz"], b["out"]["grasp_xyz"], atol=3e-3)

@@ -1,0 +1,152 @@
+"""The same episodes on native MuJoCo: mujoco.rollout physics (C, threads), JAX controller and
+network batched per control step (--physics native), for CPU speed and env-by-env cross-checks."""
+from __future__ import annotations
+
+import copy
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import rollout as mj_rollout
+
+from sim import camera as cam
+from sim import controller as C
+from sim import env as E
+from sim import robot
+from sim.rollout import Perception, outcome
+
+SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+@struct.dataclass
+class _Qpos:
+    """Just the qpos of a native state, shaped like mjx.Data for the shared outcome()."""
+
+    qpos: jax.Array
+
+
+def env_models(mj: mujoco.MjModel, params: E.Params, bodies: np.ndarray, geoms: np.ndarray) -> list[mujoco.MjModel]:
+    """One MjModel per env with its randomised fields written in (as env.apply_params)."""
+    p = jax.device_get(params)
+    inertia = np.asarray(E.box_inertia(jnp.asarray(p.half), jnp.asarray(p.mass)))
+    out = []
+    for i in range(p.mass.shape[0]):
+        m = copy.deepcopy(mj)
+        m.geom_size[geoms] = p.half[i]
+        m.geom_rbound[geoms] = np.linalg.norm(p.half[i], axis=-1)
+        m.geom_aabb[geoms, 3:] = p.half[i]
+        m.geom_friction[geoms, 0] = p.friction[i]
+        m.body_mass[bodies] = p.mass[i]
+        m.body_inertia[bodies] = inertia[i]
+        out.append(m)
+    return out
+
+
+class NativeBatch:
+    """B envs on C MuJoCo, stepped together by mujoco.rollout in a thread pool."""
+
+    def __init__(self, cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
+                 nthread: int | None = None) -> None:
+        self.cfg = cfg
+        self.bodies, self.geoms, self.qadr = E.object_ids(mj, cfg.num_objects)
+        self.models = env_models(mj, params, self.bodies, self.geoms)
+        n = len(self.models)
+        nthread = nthread or min(n, os.cpu_count() or 1)
+        self.datas = [mujoco.MjData(mj) for _ in range(nthread)]
+        self.scratch = mujoco.MjData(mj)
+        qpos = np.asarray(jax.vmap(lambda p: E.initial_qpos(mj.nq, jnp.asarray(q_start), p, self.qadr))(params))
+        size = mujoco.mj_stateSize(mj, SPEC)
+        self.state = np.zeros((n, size))
+        for i, m in enumerate(self.models):
+            d = self.scratch
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = qpos[i]
+            mujoco.mj_forward(m, d)
+            mujoco.mj_getState(m, d, self.state[i], SPEC)
+        self.z0 = np.asarray(params.half[:, :, 2]) + 1e-3
+        self.failed = np.zeros(n, bool)
+        self.pool = mj_rollout.Rollout(nthread=nthread if nthread > 1 else 0)
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """Joint positions [B, nq] (FULLPHYSICS state = time, qpos, qvel, ...)."""
+        return self.state[:, 1:1 + self.models[0].nq]
+
+    def step(self, q_cmd: np.ndarray, grip: np.ndarray) -> None:
+        """Hold the commands for cfg.substeps physics steps; NaN envs are frozen as failed."""
+        ctrl = np.concatenate([q_cmd, grip[:, None]], -1).astype(np.float64)
+        ctrl = np.repeat(ctrl[:, None], self.cfg.substeps, axis=1)
+        states, _ = self.pool.rollout(self.models, self.datas, self.state, ctrl,
+                                      nstep=self.cfg.substeps)
+        new = states[:, -1]
+        ok = np.all(np.isfinite(new), axis=1) & ~self.failed
+        self.state = np.where(ok[:, None], new, self.state)
+        self.failed |= ~ok
+
+    def observe(self, perception: Perception, intr: Any) -> Any:
+        """Batched observation in the layout perception.plan expects (oracle or camera)."""
+        obs = []
+        for i, m in enumerate(self.models):
+            d = self.scratch
+            mujoco.mj_setState(m, d, self.state[i], SPEC)
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
+            if perception.kind == "oracle":
+                b = perception.body
+                obs.append((d.xpos[b].copy(), d.xmat[b].reshape(3, 3).copy()))
+            else:
+                cid = m.camera(cam.CAMERA).id
+                obs.append((cam.depth_native(m, d, cid, intr), d.cam_xpos[cid].copy(),
+                            d.cam_xmat[cid].reshape(3, 3).copy()))
+        return jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x), jnp.float32), *obs)
+
+    def close(self) -> None:
+        """Stop the thread pool."""
+        self.pool.close()
+
+
+def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
+               perception: Perception, net: Any = None, *, intr: Any = None,
+               open_loop: bool = False) -> dict[str, np.ndarray]:
+    """The episode of sim.rollout.make_episode with C physics; returns the same outcome dict."""
+    batch = NativeBatch(cfg, mj, params, q_start)
+    dt = cfg.control_dt
+    fast, max_psi = cfg.approach_speed * dt, C.MAX_PSI_RATE * dt
+    plan_b = jax.jit(jax.vmap(perception.plan, in_axes=(0, 0, None)))
+    merge_b = jax.jit(jax.vmap(C.merge))
+    approach_b = jax.jit(jax.vmap(lambda c, q, look: C.control_step(
+        c, q, C.approach_goal(c, look, cfg.pregrasp_offset), fast, fast, max_psi)))
+    phase_b = jax.jit(jax.vmap(lambda c, q, g, r: C.control_step(c, q, g, r, r, max_psi),
+                               in_axes=(0, 0, 0, None)))
+    n = len(batch.models)
+    q_cmd = jnp.tile(jnp.asarray(q_start, jnp.float32), (n, 1))
+    ctrl = jax.vmap(C.initial_ctrl)(q_cmd)
+    look = ctrl.cart[:, :2]
+
+    def perceive(ctrl: C.CtrlState, look: jax.Array) -> tuple[C.CtrlState, jax.Array]:
+        plan, look_new = plan_b(batch.observe(perception, intr), params, net)
+        return merge_b(ctrl, plan), jnp.where(plan.valid[:, None], look_new, look)
+
+    opened = np.full(n, robot.FINGER_MAX)
+    if open_loop:
+        ctrl, look = perceive(ctrl, look)
+    for _ in range(cfg.views):
+        if not open_loop:
+            ctrl, look = perceive(ctrl, look)
+        for _ in range(cfg.steps_per_view):
+            ctrl, q_cmd = approach_b(ctrl, q_cmd, look)
+            batch.step(np.asarray(q_cmd), opened)
+    goals = jax.vmap(lambda b: [(g, f) for g, _, _, f in C.final_phases(cfg, b)])(ctrl.best)
+    one = jax.tree_util.tree_map(lambda x: x[0], ctrl.best)
+    for (goal, grip), (_, steps, rate, _) in zip(goals, C.final_phases(cfg, one)):
+        for _ in range(steps):
+            ctrl, q_cmd = phase_b(ctrl, q_cmd, goal, rate)
+            batch.step(np.asarray(q_cmd), np.asarray(grip))
+    batch.close()
+    state = E.State(_Qpos(jnp.asarray(batch.qpos, jnp.float32)), q_cmd, jnp.zeros(n),
+                    jnp.asarray(batch.z0, jnp.float32), jnp.asarray(batch.failed))
+    return jax.device_get(jax.vmap(lambda s, c: outcome(s, c, batch.qadr, cfg))(state, ctrl))
