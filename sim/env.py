@@ -196,3 +196,30 @@ def success(state: State, qadr: np.ndarray, cfg: SimConfig) -> jax.Array:
     lifted = jnp.max(object_heights(state, qadr) - state.obj_z0) >= cfg.success_height
     holding = finger_opening(state) > 0.004
     return lifted & holding & ~state.failed
+
+
+def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig) -> Params:
+    """Per-env box scenes from THE scene generator (hrg_jax.scenes), seeded per env.
+
+    The batched MJX model needs one structure, so every env holds cfg.num_objects boxes; a
+    scene with fewer placed objects parks the rest outside the workspace.
+    """
+    from hrg_jax import scenes
+
+    sc = scenes.SceneConfig(min_objects=cfg.num_objects, max_objects=cfg.num_objects, kinds=("box",),
+                            half_size=cfg.half_xy, half_height=cfg.half_z, friction=cfg.friction)
+    k = cfg.num_objects
+    half, fric, mass = np.zeros((num_envs, k, 3)), np.ones((num_envs, k)), np.ones((num_envs, k))
+    xy, yaw = np.zeros((num_envs, k, 2)), np.zeros((num_envs, k))
+    for i in range(num_envs):
+        scene = scenes.sample_scene(np.random.default_rng([seed, i]), sc)
+        for j in range(k):
+            if j < len(scene.objects):
+                o = scene.objects[j]
+                half[i, j], fric[i, j], yaw[i, j] = o.size[:3], o.friction, o.yaw
+                xy[i, j] = o.pos[:2]
+            else:  # parked off the workspace
+                half[i, j], xy[i, j] = (0.02, 0.02, 0.02), (0.4, 0.4 + 0.1 * j)
+            mass[i, j] = sc.density * 8 * np.prod(half[i, j])
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    return Params(f32(half), f32(fric), f32(mass), f32(xy), f32(yaw))

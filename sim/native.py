@@ -111,8 +111,9 @@ class NativeBatch:
 
 def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
                perception: Perception, net: Any = None, *, intr: Any = None,
-               open_loop: bool = False) -> dict[str, np.ndarray]:
-    """The episode of sim.rollout.make_episode with C physics; returns the same outcome dict."""
+               open_loop: bool = False, on_step: Any = None) -> dict[str, np.ndarray]:
+    """The episode of sim.rollout.make_episode with C physics; returns the same outcome dict.
+    on_step(batch, ctrl), if given, is called after every control step (used by sim.render)."""
     batch = NativeBatch(cfg, mj, params, q_start)
     dt = cfg.control_dt
     fast, max_psi = cfg.approach_speed * dt, C.MAX_PSI_RATE * dt
@@ -140,12 +141,16 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
         for _ in range(cfg.steps_per_view):
             ctrl, q_cmd = approach_b(ctrl, q_cmd, look)
             batch.step(np.asarray(q_cmd), opened)
+            if on_step is not None:
+                on_step(batch, ctrl)
     goals = jax.vmap(lambda b: [(g, f) for g, _, _, f in C.final_phases(cfg, b)])(ctrl.best)
     one = jax.tree_util.tree_map(lambda x: x[0], ctrl.best)
     for (goal, grip), (_, steps, rate, _) in zip(goals, C.final_phases(cfg, one)):
         for _ in range(steps):
             ctrl, q_cmd = phase_b(ctrl, q_cmd, goal, rate)
             batch.step(np.asarray(q_cmd), np.asarray(grip))
+            if on_step is not None:
+                on_step(batch, ctrl)
     batch.close()
     state = E.State(_Qpos(jnp.asarray(batch.qpos, jnp.float32)), q_cmd, jnp.zeros(n),
                     jnp.asarray(batch.z0, jnp.float32), jnp.asarray(batch.failed))

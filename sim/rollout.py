@@ -121,5 +121,15 @@ def shard_envs(model: mjx.Model, in_axes: Any, params: E.Params) -> tuple[mjx.Mo
     sh = env_sharding()
     if len(sh.mesh.devices.ravel()) == 1:
         return model, params
+    rep = NamedSharding(sh.mesh, PartitionSpec())
     fields = {f: jax.device_put(getattr(model, f), sh) for f in E.RANDOMISED_FIELDS}
-    return model.tree_replace(fields), jax.device_put(params, sh)
+    model = jax.device_put(model, rep).tree_replace(fields)
+    return model, jax.device_put(params, sh)
+
+
+def replicate(tree: Any) -> Any:
+    """Put a pytree (network variables, start pose) on every local device."""
+    sh = env_sharding()
+    if tree is None or len(sh.mesh.devices.ravel()) == 1:
+        return tree
+    return jax.device_put(tree, NamedSharding(sh.mesh, PartitionSpec()))

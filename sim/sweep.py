@@ -1,0 +1,161 @@
+"""Seeded grasp sweeps: `python -m sim.sweep --num-envs N --mode {closed,open,oracle} ...`."""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Command-line options of a sweep."""
+    ap = argparse.ArgumentParser(prog="python -m sim.sweep", description=__doc__)
+    ap.add_argument("--checkpoint", help="exported model DIR (hrg_jax.models.load); closed/open modes")
+    ap.add_argument("--num-envs", type=int, default=16)
+    ap.add_argument("--objects", type=int, default=1)
+    ap.add_argument("--start-height", type=float, default=0.45, help="z_max of the TCP (m)")
+    ap.add_argument("--mode", choices=("closed", "open", "oracle"), default="closed")
+    ap.add_argument("--viewpoint", choices=("follow", "entropy"), default="follow")
+    ap.add_argument("--physics", choices=("mjx", "native"), default="mjx")
+    ap.add_argument("--resolution", type=int, default=64, help="square depth image (pixels)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--devices", type=int, default=0,
+                    help="CPU: virtual devices to shard envs over (0: leave XLA's default)")
+    ap.add_argument("--render", type=int, default=0, help="write a video of the first K rollouts")
+    ap.add_argument("--out", default="results/sweep")
+    return ap.parse_args(argv)
+
+
+def _setup_jax(devices: int) -> None:
+    """Persistent compile cache and virtual CPU devices, before jax is imported."""
+    cache = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR", Path(__file__).resolve().parents[1] / ".cache" / "jax"))
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for --render
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    if devices > 0 and "jax" not in sys.modules:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                                   + f" --xla_force_host_platform_device_count={devices}").strip()
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Run one sweep; returns the summary (and writes summary.json, outcomes.csv)."""
+    _setup_jax(args.devices)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mujoco import mjx
+
+    from sim import camera as cam
+    from sim import controller as C
+    from sim import env as E
+    from sim import rollout as R
+
+    cfg = E.SimConfig(num_objects=args.objects, start_height=args.start_height)
+    mj = E.build_model(cfg)
+    bodies, geoms, qadr = E.object_ids(mj, cfg.num_objects)
+    ndev = len(jax.local_devices()) if args.physics == "mjx" else 1
+    n_pad = -(-args.num_envs // ndev) * ndev  # pad the batch to a multiple of the devices
+    params = E.params_from_scenes(args.seed, n_pad, cfg)
+    q0 = C.start_pose(cfg.start_height)
+    intr = cam.intrinsics(args.resolution)
+    net, spec = None, {}
+    if args.mode == "oracle":
+        perception = R.oracle_perception(int(bodies[0]))
+    else:
+        if not args.checkpoint:
+            raise SystemExit(f"--mode {args.mode} needs --checkpoint DIR (an exported model)")
+        import hrg_jax.models as models
+
+        predictor = models.load(args.checkpoint)
+        spec = predictor.spec
+        if spec["input_channels"] != 1:
+            raise SystemExit(f"{args.checkpoint}: the simulator renders depth only; the model expects "
+                             f"{spec['input_channels']} channels (input {spec.get('input')!r})")
+        net = predictor.variables
+        perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
+                                            int(bodies[0]), viewpoint=args.viewpoint,
+                                            width_scale=float(spec.get("width_scale", 150.0)))
+    open_loop = args.mode == "open"
+    if args.physics == "mjx":
+        m = mjx.put_model(mj)
+        mb, in_axes = E.batch_model(m, params, bodies, geoms)
+        mb, params = R.shard_envs(mb, in_axes, params)
+        net, q0 = R.replicate(net), R.replicate(jnp.asarray(q0))
+        fn = R.make_rollout(cfg, qadr, perception, in_axes, open_loop=open_loop)
+        t0 = time.perf_counter()
+        compiled = fn.lower(mb, params, jnp.asarray(q0), net).compile()
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        out = jax.device_get(compiled(mb, params, jnp.asarray(q0), net))
+        run_s = time.perf_counter() - t0
+    else:
+        from sim import native
+
+        t0 = time.perf_counter()  # the native path's jits compile on its first control step
+        out = native.run_native(cfg, mj, params, q0, perception, net, intr=intr, open_loop=open_loop)
+        run_s, compile_s = time.perf_counter() - t0, float("nan")
+    out = {k: np.asarray(v)[: args.num_envs] for k, v in out.items()}
+    n = args.num_envs
+    wins = int(out["success"].sum())
+    lo, hi = wilson_interval(wins, n)
+    summary = {
+        "num_envs": n, "success_rate": wins / n, "ci95": [lo, hi], "successes": wins,
+        "failed_nan": int(out["failed"].sum()), "grasps_per_s": n / run_s, "run_s": run_s,
+        "compile_s": compile_s, "physics_steps_per_s": n * cfg.episode_steps * cfg.substeps / run_s,
+        "mode": args.mode, "viewpoint": args.viewpoint, "physics": args.physics, "seed": args.seed,
+        "objects": args.objects, "start_height": args.start_height, "resolution": args.resolution,
+        "episode_physics_steps": cfg.episode_steps * cfg.substeps, "devices": ndev,
+        "checkpoint": args.checkpoint, "model": spec,
+    }
+    write(Path(args.out), summary, out)
+    if args.render > 0:
+        from sim import render
+
+        summary["render"] = str(render.render_rollouts(cfg, mj, params, q0, perception, net, intr,
+                                                       args.render, Path(args.out), open_loop))
+    return summary
+
+
+def write(out_dir: Path, summary: dict[str, Any], out: dict[str, Any]) -> None:
+    """DIR/summary.json and DIR/outcomes.csv (one row per env)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    with open(out_dir / "outcomes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env", "success", "failed_nan", "lift_dz", "opening", "grasp_x", "grasp_y",
+                    "grasp_z", "grasp_psi", "grasp_opening", "grasp_quality", "grasp_valid"])
+        for i in range(summary["num_envs"]):
+            x, y, z = (float(v) for v in out["grasp_xyz"][i])
+            w.writerow([i, int(out["success"][i]), int(out["failed"][i]), f"{out['lift_dz'][i]:.5f}",
+                        f"{out['opening'][i]:.5f}", f"{x:.5f}", f"{y:.5f}", f"{z:.5f}",
+                        f"{out['grasp_psi'][i]:.4f}", f"{out['grasp_opening'][i]:.5f}",
+                        f"{out['grasp_quality'][i]:.4f}", int(out["grasp_valid"][i])])
+
+
+def main(argv: list[str] | None = None) -> None:
+    """CLI entry point: run, print the summary."""
+    s = run(parse_args(argv))
+    print(f"{s['mode']}/{s['physics']}: success {s['success_rate']:.3f} "
+          f"(95% CI {s['ci95'][0]:.3f}-{s['ci95'][1]:.3f}, n={s['num_envs']}), "
+          f"{s['grasps_per_s']:.2f} grasps/s, compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s")
+    print(json.dumps({k: s[k] for k in ("num_envs", "success_rate", "ci95", "grasps_per_s", "compile_s")}))
+
+
+if __name__ == "__main__":
+    main()
