@@ -147,6 +147,16 @@ def final_phases(cfg: "SimConfigLike", best: Plan) -> list[tuple[jax.Array, int,
     ]
 
 
+def final_schedule(cfg: "SimConfigLike", best: Plan) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """final_phases unrolled per control step: goals [T, 4], rates [T], finger commands [T]
+    (one scan over them traces the physics once, not once per phase)."""
+    phases = final_phases(cfg, best)
+    goals = jnp.concatenate([jnp.broadcast_to(g, (n, 4)) for g, n, _, _ in phases])
+    rates = jnp.concatenate([jnp.full((n,), r, jnp.float32) for _, n, r, _ in phases])
+    grips = jnp.concatenate([jnp.broadcast_to(f, (n,)) for _, n, _, f in phases])
+    return goals, rates, grips
+
+
 def initial_ctrl(q_start: jax.Array) -> CtrlState:
     """Controller state at the start pose: command = current TCP, no plan yet."""
     tcp, _ = robot.fk(q_start)

@@ -121,8 +121,6 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
     merge_b = jax.jit(jax.vmap(C.merge))
     approach_b = jax.jit(jax.vmap(lambda c, q, look: C.control_step(
         c, q, C.approach_goal(c, look, cfg.pregrasp_offset), fast, fast, max_psi)))
-    phase_b = jax.jit(jax.vmap(lambda c, q, g, r: C.control_step(c, q, g, r, r, max_psi),
-                               in_axes=(0, 0, 0, None)))
     n = len(batch.models)
     q_cmd = jnp.tile(jnp.asarray(q_start, jnp.float32), (n, 1))
     ctrl = jax.vmap(C.initial_ctrl)(q_cmd)
@@ -143,14 +141,13 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
             batch.step(np.asarray(q_cmd), opened)
             if on_step is not None:
                 on_step(batch, ctrl)
-    goals = jax.vmap(lambda b: [(g, f) for g, _, _, f in C.final_phases(cfg, b)])(ctrl.best)
-    one = jax.tree_util.tree_map(lambda x: x[0], ctrl.best)
-    for (goal, grip), (_, steps, rate, _) in zip(goals, C.final_phases(cfg, one)):
-        for _ in range(steps):
-            ctrl, q_cmd = phase_b(ctrl, q_cmd, goal, rate)
-            batch.step(np.asarray(q_cmd), np.asarray(grip))
-            if on_step is not None:
-                on_step(batch, ctrl)
+    goals, rates, grips = jax.device_get(jax.vmap(lambda b: C.final_schedule(cfg, b))(ctrl.best))
+    phase_b = jax.jit(jax.vmap(lambda c, q, g, r: C.control_step(c, q, g, r, r, max_psi)))
+    for t in range(goals.shape[1]):
+        ctrl, q_cmd = phase_b(ctrl, q_cmd, goals[:, t], rates[:, t])
+        batch.step(np.asarray(q_cmd), np.asarray(grips[:, t]))
+        if on_step is not None:
+            on_step(batch, ctrl)
     batch.close()
     state = E.State(_Qpos(jnp.asarray(batch.qpos, jnp.float32)), q_cmd, jnp.zeros(n),
                     jnp.asarray(batch.z0, jnp.float32), jnp.asarray(batch.failed))

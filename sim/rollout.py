@@ -77,10 +77,9 @@ def make_episode(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, *,
             ctrl, look = perceive(state, ctrl, look)
         (state, ctrl, _), view_xyz = jax.lax.scan(view, (state, ctrl, look), None, length=cfg.views)
 
-        carry = (state, ctrl)
-        for goal, steps, rate, grip in C.final_phases(cfg, ctrl.best):
-            body = lambda c, _, g=goal, r=rate, f=grip: (control(c, g, r, f), None)
-            carry = jax.lax.scan(body, carry, None, length=steps)[0]
+        goals, rates, grips = C.final_schedule(cfg, ctrl.best)
+        final = lambda c, x: (control(c, *x), None)
+        carry = jax.lax.scan(final, (state, ctrl), (goals, rates, grips))[0]
         state, ctrl = carry
         return outcome(state, ctrl, qadr, cfg) | {"view_xyz": view_xyz}
 

@@ -99,8 +99,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         net, q0 = R.replicate(net), R.replicate(jnp.asarray(q0))
         fn = R.make_rollout(cfg, qadr, perception, in_axes, open_loop=open_loop)
         t0 = time.perf_counter()
-        compiled = fn.lower(mb, params, jnp.asarray(q0), net).compile()
+        lowered = fn.lower(mb, params, jnp.asarray(q0), net)
+        trace_s = time.perf_counter() - t0
+        compiled = lowered.compile()  # a persistent-cache hit makes this a load
         compile_s = time.perf_counter() - t0
+        print(f"trace {trace_s:.1f} s, trace + compile {compile_s:.1f} s", flush=True)
         t0 = time.perf_counter()
         out = jax.device_get(compiled(mb, params, jnp.asarray(q0), net))
         run_s = time.perf_counter() - t0
