@@ -70,22 +70,39 @@ class ConvTranspose(nn.Module):
             nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform", in_axis=-2, out_axis=-1),
             (k, k, self.features, x.shape[-1]),
         )
-        # Dilate the input by the stride, pad (k-1-p, k-1-p+op), correlate with the flipped kernel.
-        rhs = jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2)
-        dtype = self.dtype or x.dtype
-        lo, hi = k - 1 - p, k - 1 - p + op
-        y = lax.conv_general_dilated(
-            x.astype(dtype),
-            rhs.astype(dtype),
-            window_strides=(1, 1),
-            padding=((lo, hi), (lo, hi)),
-            lhs_dilation=(self.stride, self.stride),
-            dimension_numbers=("NHWC", "HWIO", "NHWC"),
-        )
+        y = conv_transpose_subpixel(x, kernel, self.stride, p, op, self.dtype or x.dtype)
         if self.use_bias:
             bias = self.param("bias", nn.initializers.zeros, (self.features,))
-            y = y + bias.astype(dtype)
+            y = y + bias.astype(self.dtype or x.dtype)
         return y
+
+
+def conv_transpose_subpixel(x: Array, kernel: Array, s: int, p: int, op: int, dtype: Dtype) -> Array:
+    """PyTorch ConvTranspose2d as one stride-1 convolution and a depth-to-space interleave.
+
+    Output o, t = o + p = s*m + phase: y[o] = sum_j x[m - j] w[phase + s*j]. All s*s phases
+    become output channels of one J x J convolution (J = ceil(k/s)): XLA runs a plain dense
+    conv with s^2 fewer multiply-adds than the input-dilated form. The input is padded
+    explicitly and the conv is VALID: XLA:CPU's weight gradient is 50-100x slower when a
+    conv's own padding exceeds (k-1)/2 (measured, benchmarks/models.py docstring).
+    """
+    n, h, w, _ = x.shape
+    k, o = kernel.shape[0], kernel.shape[2]
+    jt = -(-k // s)
+    hout, wout = (h - 1) * s - 2 * p + k + op, (w - 1) * s - 2 * p + k + op
+    m0 = p // s  # first needed m; last needed m is ceil((p + out) / s) - 1
+    m1h, m1w = -(-(p + hout) // s), -(-(p + wout) // s)
+    wt = jnp.pad(kernel, ((0, jt * s - k), (0, jt * s - k), (0, 0), (0, 0)))  # [J*s, J*s, out, in]
+    wt = wt.reshape(jt, s, jt, s, o, -1)[::-1, :, ::-1]  # [ju, phase_h, jv, phase_w, out, in], taps flipped
+    rhs = wt.transpose(0, 2, 5, 1, 3, 4).reshape(jt, jt, -1, s * s * o)  # HWIO, O = (phase_h, phase_w, out)
+    pads = [(jt - 1 - m0, m1h - h), (jt - 1 - m0, m1w - w)]
+    x = jnp.pad(x.astype(dtype), [(0, 0)] + [(max(lo, 0), max(hi, 0)) for lo, hi in pads] + [(0, 0)])
+    x = x[:, max(-pads[0][0], 0): x.shape[1] - max(-pads[0][1], 0), max(-pads[1][0], 0): x.shape[2] - max(-pads[1][1], 0)]
+    z = lax.conv_general_dilated(x, rhs.astype(dtype), (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    mh, mw = z.shape[1], z.shape[2]
+    z = z.reshape(n, mh, mw, s, s, o).transpose(0, 1, 3, 2, 4, 5).reshape(n, mh * s, mw * s, o)
+    off = p - m0 * s
+    return z[:, off: off + hout, off: off + wout]
 
 
 class BatchNorm(nn.Module):
