@@ -199,9 +199,11 @@ def ensure(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = Re
     meta = path / "synthetic.json"
     if meta.is_file():
         m = json.loads(meta.read_text())
-        if m.get("format_version") == FORMAT_VERSION and m.get("render") == json.loads(
-                json.dumps(asdict(rc), default=list)) and m.get("num") == num:
+        same = lambda saved, cfg: saved == json.loads(json.dumps(asdict(cfg), default=list))  # noqa: E731
+        if (m.get("format_version") == FORMAT_VERSION and m.get("num") == num and m.get("seed") == seed
+                and same(m.get("render"), rc) and same(m.get("scene"), sc)):
             return path
+        log.warning("%s was made with other settings: generating it again", path)
     log.info("generating %d synthetic images into %s", num, path)
     return generate(path, num, seed, rc, sc)
 
