@@ -63,6 +63,24 @@ def test_scene_builds_for_mjx_and_randomises() -> None:
     assert np.all((half[..., :2] >= 0.015) & (half[..., :2] <= 0.025))
 
 
+@pytest.mark.parametrize("num_objects", [1, 3, 5])
+def test_generator_scenes_build_and_step(num_objects: int) -> None:
+    """Scenes from hrg_jax.scenes build and step stably; objects settle on the table."""
+    from sim import native
+
+    cfg = E.SimConfig(num_objects=num_objects, substeps=50)
+    mj = E.build_model(cfg)
+    params = E.params_from_scenes(7, 2, cfg)
+    batch = native.NativeBatch(cfg, mj, params, C.start_pose(cfg.start_height), nthread=1)
+    q = np.tile(batch.qpos[:, :7], 1)
+    for _ in range(4):  # 1 s
+        batch.step(q, np.full(2, robot.FINGER_MAX))
+    batch.close()
+    assert not batch.failed.any()
+    z = batch.qpos[:, batch.qadr + 2]
+    np.testing.assert_allclose(z, batch.z0, atol=3e-3)
+
+
 def test_start_pose_reaches_z_max() -> None:
     """IK puts the TCP at (0, 0, start_height), pointing down."""
     q = C.start_pose(CFG.start_height)
