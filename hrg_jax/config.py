@@ -1,0 +1,143 @@
+"""One typed config per training run, its presets and its command line (paper §III)."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+# Presets change defaults; flags given on the command line still win.
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's implementation details (§III): AdamW 1e-4, wd 5e-2, 224 px, batch 32, 50 epochs.
+    "paper": {},
+    # A CPU-sized run: a small HRG-Net on small built-in images, minutes on 2 cores.
+    "quick": {
+        "model": "hrgnet_tiny",
+        "image_size": 64,
+        "batch_size": 16,
+        "epochs": 12,
+        "lr": 2e-3,
+        "weight_decay": 1e-4,
+        "synthetic_num": 1200,
+        "synthetic_size": 96,
+        "synthetic_rgb": "raycast",  # GL rendering costs ~1 s an image on a CPU
+        "eval_every": 2,
+    },
+}
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a training run; saved as config.json in the workdir."""
+
+    model: str = "hrgnet_w48"
+    dataset: str = "synthetic"  # synthetic | jacquard | cornell
+    data_dir: str | None = None  # None with synthetic: generated and cached under the workdir
+    input: str = "d"  # d | rgb | rgbd (channel order depth, R, G, B)
+    image_size: int = 224
+    batch_size: int = 32
+    epochs: int = 50
+    lr: float = 1e-4
+    weight_decay: float = 5e-2
+    loss: str = "mse"  # the paper's loss (§II-B); "smooth_l1" is the authors' code's
+    layer_fusion: bool = True
+    seed: int = 0
+    workdir: str = "workdir"
+    eval_every: int = 1
+    fold: int = 0  # Cornell: which of the 5 folds is the validation fold
+    split: str = "image"  # Cornell: image | object
+    depth: str = "perfect"  # Jacquard: perfect | stereo
+    crop: str = "center"  # center | label_center (leaks label positions; flagged in results)
+    synthetic_num: int = 2000
+    synthetic_size: int = 224
+    synthetic_objects: int = 5
+    synthetic_seed: int = 0  # the built-in data's own seed: every training seed sees the same data
+    synthetic_rgb: str = "auto"  # auto (MuJoCo's GL renderer if it works) | gl | raycast (fast, no GL)
+    num_workers: int = 2
+    max_grasps: int = 64
+    top_n: int = 5
+    keep: int = 3
+    checkpoint_every: int = 0  # steps between checkpoints; 0: at the end of every epoch only
+    max_steps: int = 0  # stop after this many steps (0: run all epochs); for tests and smoke runs
+    num_devices: int = 0  # 0: all local devices
+    model_overrides: dict[str, Any] = field(default_factory=dict)
+    preset: str | None = None
+
+    def validate(self) -> "TrainConfig":
+        """Fail early, naming the bad value."""
+        choices = {"dataset": ("synthetic", "jacquard", "cornell"), "input": ("d", "rgb", "rgbd"),
+                   "loss": ("mse", "smooth_l1"), "split": ("image", "object"),
+                   "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
+                   "synthetic_rgb": ("auto", "gl", "raycast")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"--{name.replace('_', '-')}: {getattr(self, name)!r} is not one of {allowed}")
+        if self.dataset != "synthetic" and not self.data_dir:
+            raise ValueError(f"--dataset {self.dataset} needs --data-dir")
+        for name in ("image_size", "batch_size", "epochs", "eval_every", "keep"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.fold < 5:
+            raise ValueError(f"--fold must be in 0..4, got {self.fold}")
+        return self
+
+    def model_kwargs(self) -> dict[str, Any]:
+        """Overrides passed to `hrg_jax.models.get` (layer fusion only where the model has it)."""
+        kwargs = dict(self.model_overrides)
+        if self.model.startswith("hrgnet") and "layer_fusion" not in kwargs:
+            kwargs["layer_fusion"] = self.layer_fusion
+        return kwargs
+
+    def to_json(self) -> str:
+        """Stable JSON text of the config."""
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        """Rebuild from JSON, refusing unknown keys."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown config keys {unknown}")
+        return cls(**data)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line flags for every TrainConfig field (defaults resolved after the preset)."""
+    ap = argparse.ArgumentParser(description="Train a grasp network (hrg-jax).")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named defaults: paper, quick")
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in ("preset", "model_overrides", "layer_fusion"):
+            continue
+        kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
+        ap.add_argument(_flag(f.name), type=kind, default=None, help=f"default: {f.default!r}")
+    ap.add_argument("--layer-fusion", dest="layer_fusion", action=argparse.BooleanOptionalAction, default=None,
+                    help="HRG-Net head on all branches (default) or the high-resolution branch only")
+    ap.add_argument("--model-overrides", type=json.loads, default=None,
+                    help='JSON dict of model config overrides, e.g. \'{"widths": [8, 16, 32, 64]}\'')
+    return ap
+
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+    """TrainConfig from the command line: dataclass defaults < preset < explicit flags."""
+    args = build_parser().parse_args(argv)
+    values: dict[str, Any] = dict(PRESETS.get(args.preset or "", {}))
+    for key, value in vars(args).items():
+        if value is not None and key != "preset":
+            values[key] = value
+    values["preset"] = args.preset
+    return TrainConfig(**values).validate()
+
+
+def load_config(workdir: str | Path) -> TrainConfig:
+    """The config saved in a workdir."""
+    path = Path(workdir) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: not a training workdir")
+    return TrainConfig.from_dict(json.loads(path.read_text()))

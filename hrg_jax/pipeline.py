@@ -1,0 +1,58 @@
+"""From a TrainConfig to loaders: dataset choice, split, built-in data cache, batch loaders."""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from hrg_jax.config import TrainConfig
+from hrg_jax.data import Loader, build_dataset
+
+log = logging.getLogger("hrg_jax.pipeline")
+
+
+def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
+    """The built-in dataset of this config, generated (with a progress bar) and cached if absent.
+
+    `--data-dir` with synthetic data: a generated set (it holds synthetic.json) or a cache root
+    shared by several runs; without it the cache is `WORKDIR/data`.
+    """
+    from hrg_jax import scenes
+    from hrg_jax.data import synthetic
+
+    if cfg.data_dir and (Path(cfg.data_dir) / "synthetic.json").is_file():
+        return Path(cfg.data_dir)
+    root = Path(cfg.data_dir) if cfg.data_dir else workdir / "data"
+    render = synthetic.RenderConfig(size=cfg.synthetic_size, rgb=cfg.synthetic_rgb)
+    sc = scenes.SceneConfig(max_objects=cfg.synthetic_objects)
+    return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
+
+
+def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:
+    """(train, validation) GraspDatasets of the config (REFERENCE §3 splits)."""
+    data_dir = synthetic_dir(cfg, workdir) if cfg.dataset == "synthetic" else cfg.data_dir
+    kind = "jacquard" if cfg.dataset == "synthetic" else cfg.dataset  # built-in data is in Jacquard format
+    return build_dataset(kind, data_dir, input_mode=cfg.input, output_size=cfg.image_size, depth=cfg.depth,
+                         crop=cfg.crop, split=cfg.split, fold=cfg.fold, seed=cfg.seed)
+
+
+def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:
+    """Training loader (shuffled, augmented, seeded) and validation loader (fixed, unaugmented)."""
+    train_ds, val_ds = make_datasets(cfg, workdir)
+    log.info("train: %d samples, validation: %d samples (%s)", len(train_ds), len(val_ds), train_ds.meta)
+    train = Loader(train_ds, cfg.batch_size, seed=cfg.seed, train=True, num_workers=cfg.num_workers,
+                   max_grasps=cfg.max_grasps)
+    val = Loader(val_ds, cfg.batch_size, seed=cfg.seed, train=False, num_workers=cfg.num_workers,
+                 drop_last=False, max_grasps=cfg.max_grasps)
+    return train, val
+
+
+def make_split_loader(cfg: TrainConfig, workdir: Path, split: str, batch_size: int) -> Loader:
+    """An unaugmented loader over the `val`, `train` or `all` samples of the config's dataset."""
+    import numpy as np
+
+    train_ds, val_ds = make_datasets(cfg, workdir)
+    if split == "all":
+        val_ds.indices = np.concatenate([train_ds.indices, val_ds.indices])
+    ds = {"val": val_ds, "train": train_ds, "all": val_ds}[split]
+    return Loader(ds, batch_size, seed=cfg.seed, train=False, num_workers=cfg.num_workers, drop_last=False,
+                  max_grasps=cfg.max_grasps)

@@ -1,0 +1,436 @@
+"""The training core: a pure jitted train step, evaluation step, and the resumable loop.
+
+train_step: (state, batch) -> (state, metrics), jitted with the state donated; batches are
+sharded over a 1-D device mesh ('data'), the state replicated, so the same code runs on one
+CPU or many devices (XLA reduces BatchNorm statistics and gradients across the mesh).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from hrg_jax import models
+from hrg_jax.checkpoint import RunCheckpoints
+from hrg_jax.config import TrainConfig
+from hrg_jax.grasp import decode_batch
+from hrg_jax.metrics import grasp_correct
+
+log = logging.getLogger("hrg_jax.train")
+
+MAPS = ("pos", "cos", "sin", "width")
+TRAIN_KEYS = ("image",) + MAPS
+EVAL_KEYS = TRAIN_KEYS + ("grasps", "grasps_valid")
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything a step changes: step, params, BatchNorm statistics, optimizer state."""
+
+    step: jax.Array
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+
+
+def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
+    """AdamW with the paper's lr and weight decay (§III, Implementation Details)."""
+    return optax.adamw(cfg.lr, weight_decay=cfg.weight_decay)
+
+
+def init_state(module: Any, tx: optax.GradientTransformation, key: jax.Array, input_channels: int,
+               image_size: int) -> TrainState:
+    """Initial TrainState from `key` (pure: use under jax.eval_shape for shapes)."""
+    x = jnp.zeros((1, image_size, image_size, input_channels), jnp.float32)
+    variables = module.init(key, x, train=False)
+    params = variables["params"]
+    return TrainState(jnp.zeros((), jnp.int32), params, variables.get("batch_stats", {}), tx.init(params))
+
+
+def map_loss(pred: jax.Array, target: jax.Array, kind: str) -> jax.Array:
+    """Mean per-pixel loss of one map: squared error (paper eq. 2) or smooth-L1 (authors' code)."""
+    diff = pred - target
+    if kind == "mse":
+        return jnp.mean(diff**2)
+    absd = jnp.abs(diff)
+    return jnp.mean(jnp.where(absd < 1.0, 0.5 * diff**2, absd - 0.5))
+
+
+def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str) -> Callable:
+    """The pure step `(state, batch) -> (state, metrics)`; the loss sums the four maps."""
+
+    def step(state: TrainState, batch: Mapping[str, jax.Array]) -> tuple[TrainState, dict[str, jax.Array]]:
+        def loss_fn(params: Any) -> tuple[jax.Array, tuple[dict[str, jax.Array], Any]]:
+            out, updates = module.apply(
+                {"params": params, "batch_stats": state.batch_stats}, batch["image"], train=True,
+                mutable=["batch_stats"],
+            )
+            parts = {k: map_loss(out[k], batch[k], loss) for k in MAPS}
+            return sum(parts.values()), (parts, updates.get("batch_stats", {}))
+
+        (total, (parts, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        new_state = TrainState(state.step + 1, params, new_stats, opt_state)
+        metrics = {"loss": total, "grad_norm": optax.tree.norm(grads), **{f"loss_{k}": v for k, v in parts.items()}}
+        return new_state, metrics
+
+    return step
+
+
+def make_eval_step(module: Any, loss: str, top_n: int) -> Callable:
+    """The pure evaluation step: losses and per-image top-1 / top-n correctness."""
+
+    def step(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
+        out = module.apply(variables, batch["image"], train=False)
+        dec = decode_batch(out, max_grasps=top_n)
+        gt, gv = batch["grasps"], batch["grasps_valid"]
+        top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)
+        topn = grasp_correct(dec.rects, dec.valid, gt, gv)
+        losses = sum(jnp.mean((out[k] - batch[k]) ** 2, axis=(1, 2)) for k in MAPS) if loss == "mse" else sum(
+            jnp.mean(jnp.where(jnp.abs(out[k] - batch[k]) < 1, 0.5 * (out[k] - batch[k]) ** 2,
+                               jnp.abs(out[k] - batch[k]) - 0.5), axis=(1, 2)) for k in MAPS)
+        return {"top1": top1, "topn": topn, "loss": losses}
+
+    return step
+
+
+@dataclass
+class Placement:
+    """A 1-D device mesh: batches sharded over 'data', state replicated."""
+
+    mesh: Mesh
+
+    @classmethod
+    def create(cls, num_devices: int = 0) -> "Placement":
+        """Mesh over the first `num_devices` local devices (0: all)."""
+        devices = jax.local_devices()
+        if num_devices:
+            if num_devices > len(devices):
+                raise ValueError(f"--num-devices {num_devices}: only {len(devices)} local devices")
+            devices = devices[:num_devices]
+        return cls(Mesh(np.asarray(devices), ("data",)))
+
+    @property
+    def size(self) -> int:
+        """Number of devices."""
+        return self.mesh.size
+
+    @property
+    def replicated(self) -> NamedSharding:
+        """Sharding of the state."""
+        return NamedSharding(self.mesh, PartitionSpec())
+
+    @property
+    def batch(self) -> NamedSharding:
+        """Sharding of batch arrays (leading axis over 'data')."""
+        return NamedSharding(self.mesh, PartitionSpec("data"))
+
+    def put_batch(self, batch: Mapping[str, np.ndarray], keys: Iterable[str]) -> dict[str, jax.Array]:
+        """Host batch -> sharded device arrays."""
+        return {k: jax.device_put(np.asarray(batch[k]), self.batch) for k in keys}
+
+
+def _state_to_tree(state: TrainState) -> dict[str, Any]:
+    return {"step": state.step, "params": state.params, "batch_stats": state.batch_stats,
+            "opt_state": state.opt_state}
+
+
+def _tree_to_state(tree: Mapping[str, Any]) -> TrainState:
+    return TrainState(tree["step"], tree["params"], tree["batch_stats"], tree["opt_state"])
+
+
+class _Interrupt:
+    """SIGINT/SIGTERM set a flag; the loop saves and exits at the next step boundary."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> "_Interrupt":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:  # a second Ctrl-C: give up at once
+            raise KeyboardInterrupt
+        self.requested = True
+        print(f"\n[train] signal {signum}: saving a checkpoint, then stopping", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def evaluate_loader(eval_step: Callable, variables: Any, loader: Iterable[Mapping[str, np.ndarray]],
+                    placement: Placement, batch_size: int) -> dict[str, float]:
+    """Top-1 / top-n accuracy and loss over an unaugmented loader (last batch padded, masked)."""
+    top1, topn, losses, n = 0, 0, 0.0, 0
+    for batch in loader:
+        count = len(batch["image"])
+        padded = {k: _pad(np.asarray(batch[k]), batch_size) for k in EVAL_KEYS}
+        out = eval_step(variables, placement.put_batch(padded, EVAL_KEYS))
+        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:count], out)
+        top1 += int(out["top1"].sum())
+        topn += int(out["topn"].sum())
+        losses += float(out["loss"].sum())
+        n += count
+    if n == 0:
+        raise ValueError("evaluation split is empty")
+    return {"accuracy": top1 / n, "accuracy_topn": topn / n, "loss": losses / n, "n_images": n}
+
+
+def _pad(a: np.ndarray, size: int) -> np.ndarray:
+    """Pad the leading axis to `size` with zeros (fixed shapes: no recompiles)."""
+    if len(a) == size:
+        return a
+    pad = np.zeros((size - len(a),) + a.shape[1:], a.dtype)
+    return np.concatenate([a, pad])
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    return x
+
+
+class _MetricsLog:
+    """metrics.csv (one row per epoch) and TensorBoard event files in the workdir."""
+
+    FIELDS = ("epoch", "step", "train_loss", "loss_pos", "loss_cos", "loss_sin", "loss_width",
+              "val_loss", "val_accuracy", "val_accuracy_topn", "images_per_s", "wall_s")
+
+    def __init__(self, workdir: Path) -> None:
+        self.path = workdir / "metrics.csv"
+        self.tb = None
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(workdir / "tensorboard"))
+        except Exception as err:  # noqa: BLE001  (TensorBoard is optional feedback)
+            log.warning("TensorBoard disabled: %s", err)
+
+    def row(self, values: dict[str, Any]) -> None:
+        """Append one epoch's metrics."""
+        new = not self.path.exists()
+        with self.path.open("a", newline="") as f:
+            w = csv.DictWriter(f, self.FIELDS, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow({k: values.get(k, "") for k in self.FIELDS})
+        if self.tb is not None:
+            for k, v in values.items():
+                if k not in ("epoch", "step") and isinstance(v, (int, float)) and v != "":
+                    self.tb.add_scalar(k, v, int(values["step"]))
+            self.tb.flush()
+
+    def step(self, step: int, metrics: dict[str, float]) -> None:
+        """Per-step scalars to TensorBoard."""
+        if self.tb is not None:
+            for k, v in metrics.items():
+                self.tb.add_scalar(f"step/{k}", v, step)
+
+    def close(self) -> None:
+        """Flush and close."""
+        if self.tb is not None:
+            self.tb.close()
+
+
+@dataclass
+class RunResult:
+    """What a finished (or stopped) run reports."""
+
+    workdir: Path
+    step: int
+    epoch: int
+    loss_history: list[float]
+    val: dict[str, float] | None
+    interrupted: bool = False
+
+
+def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bool = False) -> RunResult:
+    """Train (or resume) the run of `cfg` in `cfg.workdir`; returns the final step and metrics."""
+    from hrg_jax.pipeline import make_loaders
+
+    cfg.validate()
+    workdir = Path(cfg.workdir).resolve()
+    workdir.mkdir(parents=True, exist_ok=True)
+    _check_config(workdir, cfg)
+    if not quiet:
+        print(f"[train] config:\n{cfg.to_json()}", flush=True)
+
+    placement = Placement.create(cfg.num_devices)
+    if cfg.batch_size % placement.size:
+        raise ValueError(f"--batch-size {cfg.batch_size} is not divisible by {placement.size} devices")
+    train_loader, val_loader = loaders if loaders is not None else make_loaders(cfg, workdir)
+    channels = models.INPUT_CHANNELS[cfg.input]
+    module = models.get(cfg.model, input_channels=channels, **cfg.model_kwargs())
+    tx = make_optimizer(cfg)
+
+    # One seed, named keys (STYLE §5): the init key; the data streams are seeded in the loaders.
+    init_key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
+    init_fn = lambda k: _state_to_tree(init_state(module, tx, k, channels, cfg.image_size))
+    abstract = jax.eval_shape(init_fn, init_key)
+    ckpts = RunCheckpoints(workdir, cfg.keep)
+    restored = ckpts.restore_latest(abstract)
+    if restored is None:
+        tree = jax.jit(init_fn, out_shardings=placement.replicated)(init_key)
+        meta: dict[str, Any] = {"step": 0, "data": train_loader.state(), "history": [], "val": None}
+        if not quiet:
+            print(f"[train] new run in {workdir}: {cfg.model}, "
+                  f"{models.count(tree['params']):,} parameters, {placement.size} device(s)", flush=True)
+    else:
+        tree, meta = restored
+        tree = jax.device_put(tree, placement.replicated)
+        train_loader.restore(meta["data"])
+        if not quiet:
+            print(f"[train] resuming {workdir} at step {meta['step']} (epoch {meta['data']['epoch']})", flush=True)
+    state = _tree_to_state(tree)
+
+    step_fn = jax.jit(make_train_step(module, tx, cfg.loss), donate_argnums=0,
+                      in_shardings=(placement.replicated, placement.batch),
+                      out_shardings=(placement.replicated, placement.replicated))
+    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n),
+                      in_shardings=(placement.replicated, placement.batch))
+    history: list[float] = list(meta["history"])
+    step = int(meta["step"])
+    val = meta.get("val")
+    logbook = _MetricsLog(workdir)
+    interrupted = False
+
+    def save(val_accuracy: float | None = None) -> None:
+        m = {"step": step, "data": train_loader.state(), "history": history, "val": val,
+             "config": json.loads(cfg.to_json())}
+        ckpts.save(step, _state_to_tree(state), _json_safe(m), val_accuracy=val_accuracy)
+
+    try:
+        with _Interrupt() as interrupt:
+            while train_loader.state()["epoch"] < cfg.epochs and not (cfg.max_steps and step >= cfg.max_steps):
+                epoch = train_loader.state()["epoch"]
+                epoch_start = time.perf_counter()
+                sums: dict[str, float] = {}
+                seen, n_steps = 0, 0
+                bar = _progress(len(train_loader), train_loader.state()["batch"], f"epoch {epoch + 1}/{cfg.epochs}", quiet)
+                for batch in train_loader:
+                    t0 = time.perf_counter()
+                    state, metrics = step_fn(state, placement.put_batch(batch, TRAIN_KEYS))
+                    metrics = {k: float(v) for k, v in metrics.items()}
+                    if not math.isfinite(metrics["loss"]):
+                        raise NonFiniteLossError(
+                            f"non-finite loss {metrics['loss']} at step {step + 1} (epoch {epoch + 1}); "
+                            f"stopping. The last good checkpoint (step {ckpts.latest_step()}) is kept in "
+                            f"{workdir / 'checkpoints'}; lower --lr or check the data.")
+                    step += 1
+                    history.append(metrics["loss"])
+                    for k, v in metrics.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    seen += len(batch["image"])
+                    n_steps += 1
+                    logbook.step(step, metrics)
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{metrics['loss']:.4f}",
+                                        img_s=f"{len(batch['image']) / (time.perf_counter() - t0):.1f}")
+                        bar.update(1)
+                    stop = bool(cfg.max_steps and step >= cfg.max_steps)
+                    if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or interrupt.requested or stop:
+                        save()
+                    if interrupt.requested or stop:
+                        break
+                if bar is not None:
+                    bar.close()
+                if interrupt.requested:
+                    interrupted = True
+                    break
+                epoch_done = train_loader.state()["epoch"] > epoch
+                row: dict[str, Any] = {"epoch": epoch + 1, "step": step,
+                                       "wall_s": round(time.perf_counter() - epoch_start, 3)}
+                if n_steps:
+                    row.update(train_loss=sums["loss"] / n_steps,
+                               images_per_s=seen / max(time.perf_counter() - epoch_start, 1e-9),
+                               **{f"loss_{k}": sums[f"loss_{k}"] / n_steps for k in MAPS})
+                val_acc = None
+                if epoch_done and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
+                    val = evaluate_loader(eval_fn, {"params": state.params, "batch_stats": state.batch_stats},
+                                          val_loader, placement, cfg.batch_size)
+                    val_acc = val["accuracy"]
+                    row.update(val_loss=val["loss"], val_accuracy=val["accuracy"], val_accuracy_topn=val["accuracy_topn"])
+                    if not quiet:
+                        print(f"[train] epoch {epoch + 1}: val accuracy {val['accuracy']:.4f} "
+                              f"(top-{cfg.top_n} {val['accuracy_topn']:.4f}) on {val['n_images']} images", flush=True)
+                if epoch_done:
+                    logbook.row(row)
+                    save(val_acc)
+        ckpts.wait()
+        if not interrupted:
+            _export(workdir, cfg, state, step)
+    finally:
+        ckpts.close()
+        logbook.close()
+    if interrupted:
+        print(f"[train] stopped at step {step}; rerun the same command to resume", file=sys.stderr, flush=True)
+    return RunResult(workdir, step, train_loader.state()["epoch"], history, val, interrupted)
+
+
+def _progress(total: int, start: int, desc: str, quiet: bool) -> Any:
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=start, desc=desc, unit="batch", dynamic_ncols=True, file=sys.stderr)
+
+
+def _check_config(workdir: Path, cfg: TrainConfig) -> None:
+    """Save config.json, or refuse to resume a workdir made with a different config."""
+    path = workdir / "config.json"
+    text = cfg.to_json()
+    if path.exists():
+        old = json.loads(path.read_text())
+        new = json.loads(text)
+        # Budget fields may change on resume (e.g. more epochs); everything else must match.
+        free = {"epochs", "max_steps", "eval_every", "keep", "checkpoint_every", "num_workers", "workdir", "preset"}
+        diff = sorted(k for k in set(old) | set(new) if k not in free and old.get(k) != new.get(k))
+        if diff:
+            raise ValueError(f"{path}: this workdir was made with a different config ({', '.join(diff)} differ); "
+                             "use a new --workdir or the same flags")
+    path.write_text(text + "\n")
+
+
+def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int) -> None:
+    """Write the final model as an exported model dir (model.json + variables) in the workdir."""
+    variables = {"params": state.params}
+    if jax.tree_util.tree_leaves(state.batch_stats):
+        variables["batch_stats"] = state.batch_stats
+    variables = jax.device_get(variables)
+    models.save(workdir, cfg.model, models.INPUT_CHANNELS[cfg.input], variables, input_mode=cfg.input,
+                overrides=cfg.model_kwargs(),
+                extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
+                       "image_size": cfg.image_size, "crop": cfg.crop})

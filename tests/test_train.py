@@ -1,0 +1,235 @@
+"""Training core: end-to-end step, bit-exact reproducibility and resume, checkpoints, NaN stop."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from hrg_jax.config import TrainConfig, parse_args
+from hrg_jax.train import NonFiniteLossError, train
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def tiny_synthetic(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 24-image built-in dataset at 48 px, generated once per test session."""
+    from hrg_jax.data import synthetic
+
+    out = tmp_path_factory.mktemp("synthetic") / "set"
+    return synthetic.generate(out, 24, seed=0, rc=synthetic.RenderConfig(size=48), progress=False, workers=1)
+
+
+def _cfg(data: Path, workdir: Path, **kw: object) -> TrainConfig:
+    base = dict(model="ggcnn", dataset="synthetic", data_dir=str(data), image_size=32, batch_size=4, epochs=2,
+                lr=1e-3, weight_decay=1e-4, workdir=str(workdir), num_workers=0, max_grasps=16, top_n=2)
+    base.update(kw)
+    return TrainConfig(**base).validate()
+
+
+def _params(workdir: Path) -> list[np.ndarray]:
+    from hrg_jax import models
+
+    _, _, variables = models.load_variables(workdir)
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(variables)]
+
+
+def _assert_bit_equal(a: list[np.ndarray], b: list[np.ndarray]) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert np.array_equal(x.view(np.uint8), y.view(np.uint8)), "parameters differ"
+
+
+def test_parse_args_presets_and_flags() -> None:
+    cfg = parse_args(["--preset", "quick", "--epochs", "3", "--no-layer-fusion"])
+    assert cfg.model == "hrgnet_tiny" and cfg.epochs == 3 and cfg.layer_fusion is False
+    assert cfg.model_kwargs()["layer_fusion"] is False
+    paper = parse_args([])
+    assert (paper.lr, paper.weight_decay, paper.batch_size, paper.epochs, paper.image_size) == (1e-4, 5e-2, 32, 50, 224)
+    with pytest.raises(ValueError, match="--loss"):
+        parse_args(["--loss", "l3"])
+    with pytest.raises(ValueError, match="needs --data-dir"):
+        parse_args(["--dataset", "jacquard"])
+
+
+def test_one_step_end_to_end_hrgnet(tiny_synthetic: Path, tmp_path: Path) -> None:
+    cfg = _cfg(tiny_synthetic, tmp_path / "run", model="hrgnet_tiny", max_steps=1)
+    res = train(cfg, quiet=True)
+    assert res.step == 1 and len(res.loss_history) == 1 and np.isfinite(res.loss_history[0])
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["model"] == "hrgnet_tiny"
+    assert (tmp_path / "run" / "model.json").is_file()
+    assert (tmp_path / "run" / "checkpoints" / "1").is_dir()
+
+
+def test_full_run_is_bit_reproducible_and_writes_logs(tiny_synthetic: Path, tmp_path: Path) -> None:
+    a = train(_cfg(tiny_synthetic, tmp_path / "a"), quiet=True)
+    b = train(_cfg(tiny_synthetic, tmp_path / "b"), quiet=True)
+    assert a.step == b.step == 2 * 5  # 21 training images / batch 4, drop_last
+    assert a.loss_history == b.loss_history  # bit-identical floats
+    _assert_bit_equal(_params(tmp_path / "a"), _params(tmp_path / "b"))
+    rows = (tmp_path / "a" / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("epoch,step,train_loss")
+    assert 0.0 <= a.val["accuracy"] <= 1.0 and a.val["n_images"] == 3
+    assert list((tmp_path / "a" / "tensorboard").glob("events.out.tfevents.*"))
+    c = train(_cfg(tiny_synthetic, tmp_path / "c", seed=1), quiet=True)
+    assert c.loss_history != a.loss_history  # the seed matters
+
+
+def test_resume_from_interrupted_run_is_bit_exact(tiny_synthetic: Path, tmp_path: Path) -> None:
+    full = train(_cfg(tiny_synthetic, tmp_path / "full"), quiet=True)
+    part = train(_cfg(tiny_synthetic, tmp_path / "part", max_steps=7, checkpoint_every=3), quiet=True)
+    assert part.step == 7
+    resumed = train(_cfg(tiny_synthetic, tmp_path / "part"), quiet=True)
+    assert resumed.step == full.step
+    assert resumed.loss_history == full.loss_history
+    _assert_bit_equal(_params(tmp_path / "full"), _params(tmp_path / "part"))
+
+
+def test_corrupt_latest_checkpoint_falls_back_with_warning(tiny_synthetic: Path, tmp_path: Path) -> None:
+    full = train(_cfg(tiny_synthetic, tmp_path / "full", epochs=1), quiet=True)
+    run = tmp_path / "run"
+    train(_cfg(tiny_synthetic, run, epochs=1, max_steps=4, checkpoint_every=2), quiet=True)
+    latest = run / "checkpoints" / "4"
+    assert latest.is_dir()
+    for f in (latest / "state").rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"\0garbage")  # a half-written / corrupt checkpoint
+    with pytest.warns(RuntimeWarning, match="step 4 .* corrupt or incomplete"):
+        resumed = train(_cfg(tiny_synthetic, run, epochs=1), quiet=True)
+    assert resumed.loss_history == full.loss_history
+    _assert_bit_equal(_params(tmp_path / "full"), _params(run))
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tiny_synthetic: Path, tmp_path: Path) -> None:
+    from hrg_jax.pipeline import make_loaders
+
+    cfg = _cfg(tiny_synthetic, tmp_path / "nan", checkpoint_every=1)
+    train_loader, val_loader = make_loaders(cfg, tmp_path / "nan")
+
+    class Poisoned:
+        """The real loader, with NaN in the third batch's input."""
+
+        def __init__(self, inner: object) -> None:
+            self.inner, self.count = inner, 0
+
+        def __len__(self) -> int:
+            return len(self.inner)
+
+        def state(self) -> dict:
+            return self.inner.state()
+
+        def restore(self, s: dict) -> None:
+            self.inner.restore(s)
+
+        def __iter__(self):  # noqa: ANN204
+            for batch in self.inner:
+                self.count += 1
+                if self.count == 3:
+                    batch = dict(batch, image=np.full_like(batch["image"], np.nan))
+                yield batch
+
+    with pytest.raises(NonFiniteLossError, match=r"non-finite loss .* step 3.*step 2"):
+        train(cfg, loaders=(Poisoned(train_loader), val_loader), quiet=True)
+    steps = sorted(int(p.name) for p in (tmp_path / "nan" / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [1, 2]
+
+
+def test_resume_refuses_a_different_config(tiny_synthetic: Path, tmp_path: Path) -> None:
+    train(_cfg(tiny_synthetic, tmp_path / "r", max_steps=1), quiet=True)
+    with pytest.raises(ValueError, match="lr"):
+        train(_cfg(tiny_synthetic, tmp_path / "r", lr=0.5), quiet=True)
+
+
+def _cli(data: Path, workdir: Path, *extra: str) -> list[str]:
+    return [sys.executable, str(REPO / "train.py"), "--model", "ggcnn", "--data-dir", str(data), "--image-size", "32",
+            "--batch-size", "4", "--epochs", "3", "--lr", "1e-3", "--weight-decay", "1e-4", "--workdir", str(workdir),
+            "--num-workers", "0", "--max-grasps", "16", "--top-n", "2", *extra]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO / ".cache" / "jax"))
+    return env
+
+
+def _wait_for_checkpoint(workdir: Path, proc: subprocess.Popen, minimum: int, timeout: float = 300) -> None:
+    end = time.time() + timeout
+    while time.time() < end:
+        ckpts = workdir / "checkpoints"
+        if ckpts.is_dir() and any(p.name.isdigit() and int(p.name) >= minimum for p in ckpts.iterdir()):
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"train.py exited early: {proc.stdout.read() if proc.stdout else ''}")
+        time.sleep(0.05)
+    raise AssertionError("no checkpoint appeared")
+
+
+def test_sigkill_anywhere_then_restart_is_bit_exact(tiny_synthetic: Path, tmp_path: Path) -> None:
+    ref = tmp_path / "ref"
+    subprocess.run(_cli(tiny_synthetic, ref), check=True, env=_env(), capture_output=True)
+    run = tmp_path / "killed"
+    for kill_after in (2, 9):  # kill twice, at different points, mid-run
+        proc = subprocess.Popen(_cli(tiny_synthetic, run, "--checkpoint-every", "1"), env=_env(),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        _wait_for_checkpoint(run, proc, kill_after)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    done = subprocess.run(_cli(tiny_synthetic, run, "--checkpoint-every", "1"), env=_env(), capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "resuming" in done.stdout
+    _assert_bit_equal(_params(ref), _params(run))
+
+
+def test_sigint_saves_before_exit(tiny_synthetic: Path, tmp_path: Path) -> None:
+    run = tmp_path / "int"
+    proc = subprocess.Popen(_cli(tiny_synthetic, run, "--epochs", "200"), env=_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    _wait_for_checkpoint(run, proc, 5)  # the end of epoch 1 (5 steps)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out[-2000:]
+    assert "saving a checkpoint" in out and "rerun the same command to resume" in out
+    stopped = int(out.split("stopped at step ")[1].split(";")[0])
+    steps = [int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit()]
+    assert stopped >= 5 and max(steps) == stopped  # saved at the step where it stopped
+
+
+def test_two_devices_match_one_device(tiny_synthetic: Path, tmp_path: Path) -> None:
+    code = f"""
+import dataclasses, json, sys
+import numpy as np, jax
+sys.path.insert(0, {str(REPO)!r})
+from hrg_jax.config import TrainConfig
+from hrg_jax.train import train
+from hrg_jax import models
+assert jax.device_count() == 2, jax.devices()
+out = {{}}
+for n in (1, 2):
+    cfg = TrainConfig(model="ggcnn", dataset="synthetic", data_dir={str(tiny_synthetic)!r}, image_size=32,
+                      batch_size=4, epochs=1, lr=1e-3, weight_decay=1e-4, workdir={str(tmp_path)!r} + f"/d{{n}}",
+                      num_workers=0, max_grasps=16, top_n=2, num_devices=n)
+    res = train(cfg, quiet=True)
+    _, _, v = models.load_variables(cfg.workdir)
+    out[n] = (res.loss_history, [np.asarray(x) for x in jax.tree_util.tree_leaves(v)])
+l1, p1 = out[1]; l2, p2 = out[2]
+np.testing.assert_allclose(l1, l2, rtol=1e-4, atol=1e-6)
+for a, b in zip(p1, p2):
+    np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5)
+print("OK", len(l1))
+"""
+    env = _env()
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "OK 5" in res.stdout
