@@ -1,0 +1,208 @@
+"""Evaluate a training workdir or an exported/converted model with the exact batched metric.
+
+Accuracy (top-1 and top-n, REFERENCE §2) on a chosen split, ms per image after compile,
+`results.json` and a one-line summary; Cornell 5-fold averages from fold workdirs; optional
+figures of predictions and maps as in the paper's figures.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hrg_jax import models
+from hrg_jax.config import TrainConfig, load_config
+from hrg_jax.grasp import decode_batch
+from hrg_jax.metrics import grasp_correct
+from hrg_jax.train import EVAL_KEYS, MAPS, Placement, _pad
+
+
+def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, Any], Any, dict[str, Any], TrainConfig | None]:
+    """(spec, module, variables, config or None) of a workdir or an exported model directory.
+
+    checkpoint: "final" (the model exported at the end of training, else the latest
+    checkpoint), "latest" (newest checkpoint) or "best" (best validation accuracy; reported as
+    such: it is selected on the validation split).
+    """
+    path = Path(path).resolve()
+    cfg = load_config(path) if (path / "config.json").is_file() else None
+    if cfg is None or (checkpoint == "final" and (path / "model.json").is_file()):
+        spec, module, variables = models.load_variables(path)
+        return spec, module, variables, cfg
+    import orbax.checkpoint as ocp
+
+    sub = {"best": "best", "latest": "checkpoints", "final": "checkpoints"}[checkpoint]
+    mgr = ocp.CheckpointManager(path / sub, item_names=("state", "meta"),
+                                options=ocp.CheckpointManagerOptions(read_only=True))
+    step = mgr.latest_step() if sub == "checkpoints" else (mgr.best_step() if hasattr(mgr, "best_step") else None)
+    if step is None:
+        step = mgr.latest_step()
+    if step is None:
+        raise FileNotFoundError(f"{path / sub}: no checkpoint to evaluate")
+    tree = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+    mgr.close()
+    channels = models.INPUT_CHANNELS[cfg.input]
+    module = models.get(cfg.model, input_channels=channels, **cfg.model_kwargs())
+    variables = {"params": tree["params"]}
+    if jax.tree_util.tree_leaves(tree.get("batch_stats", {})):
+        variables["batch_stats"] = tree["batch_stats"]
+    spec = {"model": cfg.model, "input_channels": channels, "input": cfg.input,
+            "overrides": cfg.model_kwargs(), "step": int(step), "source": f"{sub} checkpoint"}
+    return spec, module, variables, cfg
+
+
+def make_predict(module: Any, top_n: int) -> Any:
+    """Jitted `(variables, images) -> (outputs, decoded)` in evaluation mode."""
+
+    def predict(variables: Any, images: jax.Array) -> tuple[dict[str, jax.Array], Any]:
+        out = module.apply(variables, images, train=False)
+        return out, decode_batch(out, max_grasps=top_n)
+
+    return jax.jit(predict)
+
+
+def ms_per_image(predict: Any, variables: Any, shape: tuple[int, ...], repeats: int = 10) -> float:
+    """Median latency of network + decoding for one image, after compile (ms)."""
+    x = jnp.zeros((1,) + tuple(shape), jnp.float32)
+    jax.block_until_ready(predict(variables, x))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(predict(variables, x))
+        times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times)
+
+
+def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size: int,
+             keep_examples: int = 0) -> dict[str, Any]:
+    """Accuracy over a loader; optionally keeps the first examples for figures."""
+    predict = make_predict(module, top_n)
+    placement = Placement.create(1)
+    correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
+    top1, topn, n = 0, 0, 0
+    examples: list[dict[str, np.ndarray]] = []
+    for batch in loader:
+        count = len(batch["image"])
+        padded = {k: _pad(np.asarray(batch[k]), batch_size) for k in EVAL_KEYS}
+        dev = placement.put_batch(padded, EVAL_KEYS)
+        out, dec = predict(variables, dev["image"])
+        c1, cn = correct(dec.rects, dec.valid, dev["grasps"], dev["grasps_valid"])
+        c1, cn = np.asarray(c1)[:count], np.asarray(cn)[:count]
+        top1 += int(c1.sum())
+        topn += int(cn.sum())
+        n += count
+        for i in range(min(count, keep_examples - len(examples))):
+            examples.append({"image": np.asarray(batch["image"][i]), "grasps": np.asarray(batch["grasps"][i]),
+                             "grasps_valid": np.asarray(batch["grasps_valid"][i]),
+                             "pred": np.asarray(dec.rects[i]), "pred_valid": np.asarray(dec.valid[i]),
+                             "correct": bool(c1[i]), **{k: np.asarray(out[k][i]) for k in MAPS}})
+    if n == 0:
+        raise ValueError("the evaluation split is empty")
+    return {"accuracy": top1 / n, "accuracy_topn": topn / n, "n_images": n, "examples": examples}
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Evaluate one model directory (or average fold workdirs) and write results.json."""
+    from hrg_jax.pipeline import make_split_loader
+
+    if args.folds:
+        return run_folds(args)
+    spec, module, variables, cfg = load_model(args.path, args.checkpoint)
+    cfg = _eval_config(cfg, spec, args)
+    loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
+    res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures)
+    channels = int(spec["input_channels"])
+    ms = ms_per_image(make_predict(module, args.top_n), variables, (cfg.image_size, cfg.image_size, channels))
+    out_dir = Path(args.out or args.path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = {
+        "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
+        "n_images": res["n_images"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
+        "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
+        "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
+        "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
+        "label_crop_leak": cfg.crop == "label_center",
+    }
+    if cfg.dataset == "cornell":
+        results.update(cornell_split=cfg.split, fold=cfg.fold)
+    (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    if args.figures:
+        from hrg_jax.figures import save_figures
+
+        save_figures(res["examples"], out_dir / "figures", input_mode=cfg.input)
+    leak = " [LEAKS LABEL POSITIONS: label-centred crop]" if results["label_crop_leak"] else ""
+    print(f"[evaluate] {spec['model']} on {cfg.dataset}/{args.split}: accuracy {res['accuracy']:.4f} "
+          f"(top-{args.top_n} {res['accuracy_topn']:.4f}), {res['n_images']} images, "
+          f"{ms:.2f} ms/image{leak} -> {out_dir / 'results.json'}", flush=True)
+    return results
+
+
+def run_folds(args: argparse.Namespace) -> dict[str, Any]:
+    """Cornell-style cross-validation: each fold workdir on its own validation fold; mean and std."""
+    per_fold = []
+    for folder in args.folds:
+        sub = argparse.Namespace(**{**vars(args), "path": folder, "folds": None, "out": None, "figures": 0})
+        per_fold.append(run(sub))
+    accs = [r["accuracy"] for r in per_fold]
+    summary = {
+        "n_folds": len(per_fold), "accuracy_mean": statistics.fmean(accs),
+        "accuracy_std": statistics.stdev(accs) if len(accs) > 1 else 0.0,
+        "accuracy_topn_mean": statistics.fmean(r["accuracy_topn"] for r in per_fold),
+        "cornell_split": per_fold[0].get("cornell_split"), "folds": per_fold,
+    }
+    out_dir = Path(args.out or ".")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"[evaluate] {len(per_fold)} folds ({summary['cornell_split']}-wise): accuracy "
+          f"{summary['accuracy_mean']:.4f} ± {summary['accuracy_std']:.4f} -> {out_dir / 'results.json'}")
+    return summary
+
+
+def _eval_config(cfg: TrainConfig | None, spec: dict[str, Any], args: argparse.Namespace) -> TrainConfig:
+    """The data side of evaluation: the workdir's config, overridden by flags."""
+    base = cfg or TrainConfig(model=spec["model"], input=spec.get("input", "d"),
+                              image_size=int(spec.get("image_size", 224)))
+    changes = {k: getattr(args, k) for k in ("dataset", "data_dir", "image_size", "fold", "depth", "crop")
+               if getattr(args, k, None) is not None}
+    if args.cornell_split is not None:
+        changes["split"] = args.cornell_split
+    if cfg is None and "dataset" not in changes:
+        changes["dataset"] = "synthetic"
+    return dataclasses.replace(base, **changes).validate()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """evaluate.py's flags."""
+    ap = argparse.ArgumentParser(description="Evaluate a grasp model with the exact rectangle metric.")
+    ap.add_argument("path", nargs="?", help="training workdir or exported/converted model directory")
+    ap.add_argument("--checkpoint", choices=("final", "latest", "best"), default="final")
+    ap.add_argument("--split", choices=("val", "train", "all"), default="val")
+    ap.add_argument("--dataset", choices=("synthetic", "jacquard", "cornell"), default=None)
+    ap.add_argument("--data-dir", default=None)
+    ap.add_argument("--image-size", type=int, default=None)
+    ap.add_argument("--fold", type=int, default=None)
+    ap.add_argument("--cornell-split", choices=("image", "object"), default=None)
+    ap.add_argument("--depth", choices=("perfect", "stereo"), default=None)
+    ap.add_argument("--crop", choices=("center", "label_center"), default=None)
+    ap.add_argument("--top-n", type=int, default=5)
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")
+    ap.add_argument("--folds", nargs="+", default=None, help="fold workdirs: report their mean and std")
+    ap.add_argument("--out", default=None, help="folder for results.json (default: the model directory)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """CLI entry point."""
+    args = build_parser().parse_args(argv)
+    if not args.path and not args.folds:
+        build_parser().error("give a model directory or --folds")
+    return run(args)

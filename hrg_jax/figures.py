@@ -1,0 +1,54 @@
+"""Figures of predictions as in the paper's figures: input with rectangles, Q, angle, width."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hrg_jax.grasp import rect_to_corners
+
+
+def _draw(ax: Any, rects: np.ndarray, valid: np.ndarray, colour: str, lw: float) -> None:
+    for r in rects[valid]:
+        c = rect_to_corners(np.asarray(r, np.float64))
+        ring = np.concatenate([c, c[:1]])
+        ax.plot(ring[:, 1], ring[:, 0], color=colour, lw=lw)
+        ax.plot(ring[1:3, 1], ring[1:3, 0], color=colour, lw=lw * 2)  # the opening edge, thicker
+
+
+def save_figures(examples: list[dict[str, np.ndarray]], out_dir: Path, input_mode: str = "d") -> list[Path]:
+    """One PNG per example: input + ground truth (green) + prediction (red), and the maps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, ex in enumerate(examples):
+        fig, axes = plt.subplots(1, 4, figsize=(14, 3.8))
+        img = ex["image"]
+        if input_mode == "d":
+            axes[0].imshow(img[..., 0], cmap="gray")
+        else:
+            rgb = img[..., -3:]
+            axes[0].imshow(np.clip((rgb - rgb.min()) / max(np.ptp(rgb), 1e-6), 0, 1))
+        _draw(axes[0], ex["grasps"], ex["grasps_valid"], "lime", 0.8)
+        _draw(axes[0], ex["pred"][:1], ex["pred_valid"][:1], "red", 1.5)
+        axes[0].set_title(f"input: {'correct' if ex['correct'] else 'wrong'} (top-1)")
+        axes[1].imshow(ex["pos"], cmap="jet", vmin=0, vmax=1)
+        axes[1].set_title("Q")
+        axes[2].imshow(np.arctan2(ex["sin"], ex["cos"]) / 2, cmap="hsv", vmin=-np.pi / 2, vmax=np.pi / 2)
+        axes[2].set_title("angle")
+        axes[3].imshow(ex["width"], cmap="jet", vmin=0, vmax=1)
+        axes[3].set_title("width / 150")
+        for ax in axes:
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.tight_layout()
+        path = out_dir / f"example_{i:03d}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        paths.append(path)
+    return paths
