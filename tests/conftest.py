@@ -23,13 +23,13 @@ def shared_path(*parts: str) -> Path:
     return path
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def jacquard_dir() -> Path:
     """Folder of the real Jacquard samples (two objects, eight views)."""
     return shared_path("jacquard_samples")
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def ggcnn_cornell_weights() -> Path:
     """Real GG-CNN state_dict trained on Cornell."""
     return shared_path("weights", "ggcnn_cornell_epoch23_statedict.pt")

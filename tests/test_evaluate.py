@@ -1,0 +1,75 @@
+"""evaluate.py on a converted GG-CNN (real Cornell weights) and on a training workdir."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hrg_jax import models
+from hrg_jax.config import TrainConfig
+from hrg_jax.evaluate import main as evaluate_main
+from hrg_jax.grasp import decode_batch
+from hrg_jax.metrics import grasp_correct
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def converted_ggcnn(ggcnn_cornell_weights: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The real Cornell GG-CNN weights converted with the CLI."""
+    out = tmp_path_factory.mktemp("ggcnn") / "model"
+    subprocess.run([sys.executable, "-m", "hrg_jax.convert", str(ggcnn_cornell_weights), "--model", "ggcnn",
+                    "--input", "d", "--out", str(out)], check=True, cwd=REPO, capture_output=True)
+    return out
+
+
+def test_evaluate_converted_ggcnn_on_real_jacquard(converted_ggcnn: Path, jacquard_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    res = evaluate_main([str(converted_ggcnn), "--dataset", "jacquard", "--data-dir", str(jacquard_dir),
+                         "--split", "all", "--image-size", "224", "--top-n", "3", "--batch-size", "4",
+                         "--figures", "2", "--out", str(out)])
+    saved = json.loads((out / "results.json").read_text())
+    for key in ("accuracy", "n_images", "ms_per_image", "model", "checkpoint_step", "dataset", "split"):
+        assert key in saved, key
+    assert saved == json.loads(json.dumps(res))
+    assert saved["n_images"] == 8 and saved["model"] == "ggcnn" and saved["dataset"] == "jacquard"
+    assert saved["ms_per_image"] > 0 and saved["label_crop_leak"] is False
+    assert len(list((out / "figures").glob("example_*.png"))) == 2
+
+    # The same numbers by hand: predictor + decode + metric over the same inputs.
+    from hrg_jax.pipeline import make_split_loader
+
+    cfg = TrainConfig(model="ggcnn", dataset="jacquard", data_dir=str(jacquard_dir), image_size=224, input="d")
+    predict = models.load(converted_ggcnn)
+    hits1, hits3, n = 0, 0, 0
+    for batch in make_split_loader(cfg, tmp_path, "all", 4):
+        dec = decode_batch(predict(batch["image"]), max_grasps=3)
+        gt, gv = jnp.asarray(batch["grasps"]), jnp.asarray(batch["grasps_valid"])
+        hits1 += int(np.sum(grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)))
+        hits3 += int(np.sum(grasp_correct(dec.rects, dec.valid, gt, gv)))
+        n += len(batch["image"])
+    assert n == 8
+    assert saved["accuracy"] == hits1 / n and saved["accuracy_topn"] == hits3 / n
+    assert saved["accuracy_topn"] >= saved["accuracy"]
+
+
+def test_evaluate_training_workdir(tmp_path: Path) -> None:
+    from hrg_jax.data import synthetic
+    from hrg_jax.train import train
+
+    data = synthetic.generate(tmp_path / "data", 12, seed=3, rc=synthetic.RenderConfig(size=48, rgb="raycast"),
+                              progress=False, workers=1)
+    cfg = TrainConfig(model="ggcnn", data_dir=str(data), image_size=32, batch_size=4, epochs=1, lr=1e-3,
+                      workdir=str(tmp_path / "run"), num_workers=0, max_grasps=16, top_n=2)
+    result = train(cfg, quiet=True)
+    for checkpoint in ("final", "latest"):
+        res = evaluate_main([str(tmp_path / "run"), "--checkpoint", checkpoint, "--top-n", "2", "--batch-size", "4",
+                             "--out", str(tmp_path / checkpoint)])
+        assert res["checkpoint_step"] == result.step
+        assert res["accuracy"] == pytest.approx(result.val["accuracy"])  # same split, same model, same metric
+        assert res["n_images"] == result.val["n_images"]
