@@ -41,6 +41,7 @@ class TrainConfig:
     epochs: int = 50
     lr: float = 1e-4
     weight_decay: float = 5e-2
+    lr_schedule: str = "constant"  # constant (the paper) | cosine (decay to 0 over the run, for short runs)
     loss: str = "mse"  # the paper's loss (§II-B); "smooth_l1" is the authors' code's
     layer_fusion: bool = True
     seed: int = 0
@@ -70,7 +71,7 @@ class TrainConfig:
         choices = {"dataset": ("synthetic", "jacquard", "cornell"), "input": ("d", "rgb", "rgbd"),
                    "loss": ("mse", "smooth_l1"), "split": ("image", "object"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
-                   "synthetic_rgb": ("auto", "gl", "raycast")}
+                   "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')}: {getattr(self, name)!r} is not one of {allowed}")

@@ -52,9 +52,13 @@ class TrainState:
     opt_state: Any
 
 
-def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
-    """AdamW with the paper's lr and weight decay (§III, Implementation Details)."""
-    return optax.adamw(cfg.lr, weight_decay=cfg.weight_decay)
+def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.GradientTransformation:
+    """AdamW with the paper's lr and weight decay (§III, Implementation Details); optionally
+    a cosine decay over the whole run (the schedule is a function of the step in the state)."""
+    lr: float | optax.Schedule = cfg.lr
+    if cfg.lr_schedule == "cosine":
+        lr = optax.cosine_decay_schedule(cfg.lr, max(cfg.epochs * steps_per_epoch, 1))
+    return optax.adamw(lr, weight_decay=cfg.weight_decay)
 
 
 def init_state(module: Any, tx: optax.GradientTransformation, key: jax.Array, input_channels: int,
@@ -122,11 +126,12 @@ class Placement:
 
     @classmethod
     def create(cls, num_devices: int = 0) -> "Placement":
-        """Mesh over the first `num_devices` local devices (0: all)."""
-        devices = jax.local_devices()
+        """Mesh over the first `num_devices` devices (0: all; every host's after
+        `jax.distributed.initialize`, each host then feeding the same global batch)."""
+        devices = jax.devices()
         if num_devices:
             if num_devices > len(devices):
-                raise ValueError(f"--num-devices {num_devices}: only {len(devices)} local devices")
+                raise ValueError(f"--num-devices {num_devices}: only {len(devices)} devices")
             devices = devices[:num_devices]
         return cls(Mesh(np.asarray(devices), ("data",)))
 
@@ -294,7 +299,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     train_loader, val_loader = loaders if loaders is not None else make_loaders(cfg, workdir)
     channels = models.INPUT_CHANNELS[cfg.input]
     module = models.get(cfg.model, input_channels=channels, **cfg.model_kwargs())
-    tx = make_optimizer(cfg)
+    tx = make_optimizer(cfg, len(train_loader))
 
     # One seed, named keys (STYLE §5): the init key; the data streams are seeded in the loaders.
     init_key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
@@ -416,7 +421,9 @@ def _check_config(workdir: Path, cfg: TrainConfig) -> None:
         old = json.loads(path.read_text())
         new = json.loads(text)
         # Budget fields may change on resume (e.g. more epochs); everything else must match.
-        free = {"epochs", "max_steps", "eval_every", "keep", "checkpoint_every", "num_workers", "workdir", "preset"}
+        free = {"max_steps", "eval_every", "keep", "checkpoint_every", "num_workers", "workdir", "preset"}
+        if new.get("lr_schedule") == "constant":
+            free.add("epochs")  # more epochs extend a constant-lr run; a cosine schedule depends on them
         diff = sorted(k for k in set(old) | set(new) if k not in free and old.get(k) != new.get(k))
         if diff:
             raise ValueError(f"{path}: this workdir was made with a different config ({', '.join(diff)} differ); "
