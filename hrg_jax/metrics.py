@@ -49,6 +49,22 @@ def _slab_len(px, py, dx, dy, hx, hy, nx, ny, keep_on_line: bool):
     return jnp.where(ok & (t1 > t0), t1 - t0, 0.0)
 
 
+_CORNER_SIGNS = ((-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0))  # rect_to_corners' order
+
+
+def _frame_edges(ox, oy, length, width, u, v):  # noqa: ANN001, ANN202  (elementwise arrays)
+    """The 4 edges (start x, y, vector x, y, outward normal x, y) of a rectangle centred at
+    (ox, oy) with opening axis ``u`` and jaw axis ``v``, in another rectangle's frame."""
+    for k in range(4):
+        (s1, s2), (e1, e2) = _CORNER_SIGNS[k], _CORNER_SIGNS[(k + 1) % 4]
+        px = ox + s1 * length / 2 * u[0] + s2 * width / 2 * v[0]
+        py = oy + s1 * length / 2 * u[1] + s2 * width / 2 * v[1]
+        dx = (e1 - s1) * length / 2 * u[0] + (e2 - s2) * width / 2 * v[0]
+        dy = (e1 - s1) * length / 2 * u[1] + (e2 - s2) * width / 2 * v[1]
+        m1, m2 = (s1 + e1) / 2, (s2 + e2) / 2  # outward normal: the mean of the corners' signs
+        yield px, py, dx, dy, m1 * u[0] + m2 * v[0], m1 * u[1] + m2 * v[1]
+
+
 def rect_iou(a: jax.Array, b: jax.Array) -> jax.Array:
     """Exact IoU of rotated rectangles ``[..., 5]`` (broadcast); 0 for empty or bad input."""
     a = jnp.asarray(a, jnp.float32)
@@ -69,31 +85,14 @@ def rect_iou(a: jax.Array, b: jax.Array) -> jax.Array:
     oy = d_row * jnp.cos(tb) + d_col * jnp.sin(tb)
     qx = d_row * jnp.sin(ta) - d_col * jnp.cos(ta)  # B's centre in A's frame
     qy = -d_row * jnp.cos(ta) - d_col * jnp.sin(ta)
-    signs = ((-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0))  # rect_to_corners' order
-
     # A's edges in B's frame, clipped to B: u_A = (c, -s), v_A = (s, c).
-    ua, va = (c, -s), (s, c)
     total = jnp.zeros_like(la)
-    for k in range(4):
-        (s1, s2), (e1, e2) = signs[k], signs[(k + 1) % 4]
-        px = ox + s1 * la / 2 * ua[0] + s2 * wa / 2 * va[0]
-        py = oy + s1 * la / 2 * ua[1] + s2 * wa / 2 * va[1]
-        dx = (e1 - s1) * la / 2 * ua[0] + (e2 - s2) * wa / 2 * va[0]
-        dy = (e1 - s1) * la / 2 * ua[1] + (e2 - s2) * wa / 2 * va[1]
-        # Outward normal of the edge: the mean of its corners' signs, as (u, v) weights.
-        m1, m2 = (s1 + e1) / 2, (s2 + e2) / 2
-        nx, ny = m1 * ua[0] + m2 * va[0], m1 * ua[1] + m2 * va[1]
+    for px, py, dx, dy, nx, ny in _frame_edges(ox, oy, la, wa, (c, -s), (s, c)):
         t = _slab_len(px, py, dx, dy, lb / 2, wb / 2, nx, ny, keep_on_line=True)
         total = total + t * (px * dy - py * dx)
     # B's edges in A's frame, clipped to the interior of A: u_B = (c, s), v_B = (-s, c).
     # Their swept area is taken in B's frame, where each full edge contributes -lb*wb/2.
-    ub, vb = (c, s), (-s, c)
-    for k in range(4):
-        (s1, s2), (e1, e2) = signs[k], signs[(k + 1) % 4]
-        px = qx + s1 * lb / 2 * ub[0] + s2 * wb / 2 * vb[0]
-        py = qy + s1 * lb / 2 * ub[1] + s2 * wb / 2 * vb[1]
-        dx = (e1 - s1) * lb / 2 * ub[0] + (e2 - s2) * wb / 2 * vb[0]
-        dy = (e1 - s1) * lb / 2 * ub[1] + (e2 - s2) * wb / 2 * vb[1]
+    for px, py, dx, dy, _, _ in _frame_edges(qx, qy, lb, wb, (c, s), (-s, c)):
         t = _slab_len(px, py, dx, dy, la / 2, wa / 2, px, py, keep_on_line=False)
         total = total - t * (lb * wb / 2)
     area_a, area_b = la * wa, lb * wb
