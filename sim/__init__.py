@@ -1,1 +1,18 @@
-"""MJX simulator of closed-loop eye-in-hand grasps with a Franka Panda (issue 6, paper §III-C)."""
+"""MJX simulator of closed-loop eye-in-hand grasps with a Franka Panda (issue 6, paper §III-C).
+
+Modules: robot (Panda MJCF from the MDH table, MDH forward kinematics), env (scene, per-env
+randomisation -> batched mjx.Model + in_axes, pure reset/physics step, success), controller
+(DLS IK, Cartesian servo, plans: oracle, merge latest/most reliable), camera (mjx.ray depth,
+training preprocessing, network -> world plan, follow/entropy viewpoint rules), rollout (one
+jit: vmap(envs) x scan(views x control) x scan(physics), sharded over local devices), native
+(the same episodes on mujoco.rollout), sweep (CLI), render (--render videos).
+
+Limits, stated plainly:
+- Every env of a batch holds cfg.num_objects *boxes* (one mjx.Model structure per batch);
+  sizes, poses and friction come per env from hrg_jax.scenes (kinds=("box",)). The
+  generator's spheres, capsules, prisms and L/T shapes are not simulated yet.
+- Link inertias are approximate (published identification values, diagonal only).
+- --viewpoint entropy is a simplified active-perception rule: the descent steers toward the
+  centroid of high-quality, low-entropy Q, not Multi-View Picking's information-gain search.
+- The native path's compile time is not separated from its run time in sweep summaries.
+"""

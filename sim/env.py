@@ -79,7 +79,7 @@ def objects_xml(num_objects: int) -> str:
     c, a = robot.OBJECT_BITS
     return "".join(
         f'<body name="obj{k}" pos="{0.3 * k} 0.5 0.03"><freejoint name="obj{k}_joint"/>'
-        f'<geom name="obj{k}_geom" type="box" size="0.02 0.02 0.02" mass="0.1" condim="4" '
+        f'<geom name="obj{k}_geom" type="box" size="0.02 0.02 0.02" mass="0.1" condim="3" '
         f'friction="1 0.02 0.001" contype="{c}" conaffinity="{a}" material="object"/></body>'
         for k in range(num_objects)
     )

@@ -3,6 +3,7 @@ network batched per control step (--physics native), for CPU speed and env-by-en
 from __future__ import annotations
 
 import copy
+import functools
 import os
 from typing import Any
 
@@ -109,21 +110,32 @@ class NativeBatch:
         self.pool.close()
 
 
-def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
-               perception: Perception, net: Any = None, *, intr: Any = None,
-               open_loop: bool = False, on_step: Any = None) -> dict[str, np.ndarray]:
-    """The episode of sim.rollout.make_episode with C physics; returns the same outcome dict.
-    on_step(batch, ctrl), if given, is called after every control step (used by sim.render)."""
-    batch = NativeBatch(cfg, mj, params, q_start)
+@functools.lru_cache(maxsize=16)
+def _jitted(cfg: E.SimConfig, perception: Perception) -> tuple[Any, ...]:
+    """Batched jitted controller pieces, built once per (config, perception): a second
+    run_native call neither retraces nor recompiles."""
     dt = cfg.control_dt
     fast, max_psi = cfg.approach_speed * dt, C.MAX_PSI_RATE * dt
     plan_b = jax.jit(jax.vmap(perception.plan, in_axes=(0, 0, None)))
     merge_b = jax.jit(jax.vmap(C.merge))
     approach_b = jax.jit(jax.vmap(lambda c, q, look: C.control_step(
         c, q, C.approach_goal(c, look, cfg.pregrasp_offset), fast, fast, max_psi)))
+    phase_b = jax.jit(jax.vmap(lambda c, q, g, r: C.control_step(c, q, g, r, r, max_psi)))
+    init_b = jax.jit(jax.vmap(C.initial_ctrl))
+    sched_b = jax.jit(jax.vmap(lambda b: C.final_schedule(cfg, b)))
+    return plan_b, merge_b, approach_b, phase_b, init_b, sched_b
+
+
+def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
+               perception: Perception, net: Any = None, *, intr: Any = None,
+               open_loop: bool = False, on_step: Any = None) -> dict[str, np.ndarray]:
+    """The episode of sim.rollout.make_episode with C physics; returns the same outcome dict.
+    on_step(batch, ctrl), if given, is called after every control step (used by sim.render)."""
+    batch = NativeBatch(cfg, mj, params, q_start)
+    plan_b, merge_b, approach_b, phase_b, init_b, sched_b = _jitted(cfg, perception)
     n = len(batch.models)
     q_cmd = jnp.tile(jnp.asarray(q_start, jnp.float32), (n, 1))
-    ctrl = jax.vmap(C.initial_ctrl)(q_cmd)
+    ctrl = init_b(q_cmd)
     look = ctrl.cart[:, :2]
 
     def perceive(ctrl: C.CtrlState, look: jax.Array) -> tuple[C.CtrlState, jax.Array]:
@@ -141,8 +153,7 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
             batch.step(np.asarray(q_cmd), opened)
             if on_step is not None:
                 on_step(batch, ctrl)
-    goals, rates, grips = jax.device_get(jax.vmap(lambda b: C.final_schedule(cfg, b))(ctrl.best))
-    phase_b = jax.jit(jax.vmap(lambda c, q, g, r: C.control_step(c, q, g, r, r, max_psi)))
+    goals, rates, grips = jax.device_get(sched_b(ctrl.best))
     for t in range(goals.shape[1]):
         ctrl, q_cmd = phase_b(ctrl, q_cmd, goals[:, t], rates[:, t])
         batch.step(np.asarray(q_cmd), np.asarray(grips[:, t]))

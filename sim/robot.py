@@ -105,8 +105,10 @@ def _hand_xml() -> str:
         f'<body name="hand" pos="0 0 {FLANGE_D}" quat="{math.cos(half_yaw):.6g} 0 0 '
         f'{math.sin(half_yaw):.6g}" gravcomp="1">'
         '<inertial pos="0 0 0.03" mass="0.73" diaginertia="0.001 0.0025 0.0017"/>'
-        f'<geom name="hand_box" type="box" pos="0 0 0.03" size="0.03 0.1 0.025" {col} '
-        'material="robot"/>'
+        # palm: visual only. Grasps close 2 cm below an object's top, the palm sits 4.8 cm above
+        # the TCP, so it never touches the target; dropping its box-box pairs speeds MJX ~20%
+        f'<geom name="hand_box" type="box" pos="0 0 0.03" size="0.03 0.1 0.025" contype="0" '
+        f'conaffinity="0" group="{ROBOT_GROUP}" material="robot"/>'
         f'<site name="tcp" pos="0 0 {TCP_OFFSET}" size="0.005" group="{ROBOT_GROUP}"/>'
         # eye-in-hand camera looking along the hand's +z (MuJoCo cameras look down -z)
         '<camera name="wrist" pos="0.06 0 0.0" quat="0 1 0 0" fovy="58"/>'
