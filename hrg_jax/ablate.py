@@ -1,0 +1,257 @@
+"""Ablation grids: arms x input modes x seeds, each a normal resumable training run (paper §III-E).
+
+    python -m hrg_jax.ablate --preset cpu --out runs/ablate_cpu
+    python -m hrg_jax.ablate --preset paper10 --dataset jacquard --data-dir /data/jacquard --out runs/p10
+    python -m hrg_jax.ablate --models fcn unet hrgnet_tiny --seeds 0 1 2 --epochs 5 --out runs/mine
+
+Every arm trains with the same data, seeds, budget and evaluation; each run lives in its own
+workdir under OUT/runs (so an interrupted grid resumes where it stopped and finished runs are
+skipped), is evaluated on the same unaugmented held-out split with the exact metric, and the
+grid writes results.csv, results.md (mean ± std over seeds) and two plots.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hrg_jax.config import TrainConfig
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One architecture of the comparison: a label, a registered model and its overrides."""
+
+    label: str
+    model: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class GridSpec:
+    """The whole grid: arms x inputs x seeds, and the shared training budget."""
+
+    arms: list[Arm]
+    inputs: list[str]
+    seeds: list[int]
+    base: dict[str, Any]  # TrainConfig fields shared by every run
+
+
+# Small widths so that every arm of the CPU grid trains in a few minutes on 2 cores.
+_CPU_ARMS = [
+    Arm("FCN", "fcn", {"channels": [16, 32, 64], "num_blocks": 3}),
+    Arm("FCN+residual", "fcn_res", {"channels": [16, 32, 64], "num_blocks": 3}),
+    Arm("U-Net", "unet", {"features": [16, 32, 64, 128]}),
+    Arm("HRG-Net", "hrgnet_tiny", {"layer_fusion": True}),
+    Arm("HRG-Net (no fusion)", "hrgnet_tiny", {"layer_fusion": False}),
+]
+_PAPER_ARMS = [
+    Arm("FCN", "fcn"), Arm("FCN+residual", "fcn_res"), Arm("U-Net", "unet"),
+    Arm("HRG-Net", "hrgnet_w48", {"layer_fusion": True}),
+    Arm("HRG-Net (no fusion)", "hrgnet_w48", {"layer_fusion": False}),
+]
+
+PRESETS: dict[str, GridSpec] = {
+    "cpu": GridSpec(_CPU_ARMS, ["d"], [0, 1, 2], dict(
+        image_size=64, batch_size=16, epochs=8, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
+        synthetic_num=1000, synthetic_size=96, synthetic_rgb="raycast", eval_every=1)),
+    # The paper's comparison: 10 epochs at 224 (§III-E, Fig. 4d), for a machine with a GPU.
+    "paper10": GridSpec(_PAPER_ARMS, ["rgbd"], [0, 1, 2], dict(image_size=224, batch_size=32, epochs=10)),
+}
+
+
+def run_configs(spec: GridSpec, out: Path) -> list[tuple[Arm, TrainConfig]]:
+    """One TrainConfig per (arm, input, seed), all sharing data and budget."""
+    runs = []
+    for arm in spec.arms:
+        for mode in spec.inputs:
+            for seed in spec.seeds:
+                name = f"{_slug(arm.label)}__{mode}__seed{seed}"
+                overrides = {k: v for k, v in arm.overrides.items() if k != "layer_fusion"}
+                fields = dict(spec.base)
+                if fields.get("dataset", "synthetic") == "synthetic" and not fields.get("data_dir"):
+                    fields["data_dir"] = str(out / "data")  # one generated set for every run
+                cfg = TrainConfig(**{**fields, "model": arm.model, "input": mode, "seed": seed,
+                                     "layer_fusion": arm.overrides.get("layer_fusion", True),
+                                     "model_overrides": overrides, "workdir": str(out / "runs" / name)})
+                runs.append((arm, cfg.validate()))
+    return runs
+
+
+def _slug(label: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in label.lower()).strip("_")
+
+
+def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, Any]]:
+    """Train and evaluate every run not finished yet; returns one result row per run."""
+    from hrg_jax.evaluate import build_parser, run as evaluate_run
+    from hrg_jax.train import train
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "grid.json").write_text(json.dumps(dataclasses.asdict(spec), indent=1) + "\n")
+    rows = []
+    runs = run_configs(spec, out)
+    for i, (arm, cfg) in enumerate(runs):
+        workdir = Path(cfg.workdir)
+        results = workdir / "results.json"
+        if not results.is_file():
+            if not quiet:
+                print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}", flush=True)
+            res = train(cfg, quiet=quiet)
+            if res.interrupted:
+                raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
+            args = build_parser().parse_args([str(workdir), "--split", "val", "--top-n", str(cfg.top_n),
+                                              "--batch-size", str(cfg.batch_size)])
+            evaluate_run(args)
+        elif not quiet:
+            print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}: done, skipped")
+        r = json.loads(results.read_text())
+        rows.append({"arm": arm.label, "model": cfg.model, "input": cfg.input, "seed": cfg.seed,
+                     "layer_fusion": cfg.layer_fusion if cfg.model.startswith("hrgnet") else "",
+                     "accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
+                     "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
+                     "params": _params(cfg), "workdir": str(workdir)})
+    write_outputs(rows, spec, out)
+    return rows
+
+
+def _params(cfg: TrainConfig) -> int:
+    from hrg_jax import models
+
+    return models.param_count(cfg.model, input_channels=models.INPUT_CHANNELS[cfg.input], **cfg.model_kwargs())
+
+
+def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean ± std over seeds per (arm, input), in grid order."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["arm"], r["input"]), []).append(r)
+    out = []
+    for (arm, mode), rs in groups.items():
+        acc = [r["accuracy"] for r in rs]
+        out.append({"arm": arm, "input": mode, "n": len(rs), "mean": statistics.fmean(acc),
+                    "std": statistics.stdev(acc) if len(acc) > 1 else 0.0, "min": min(acc), "max": max(acc),
+                    "params": rs[0]["params"], "n_images": rs[0]["n_images"]})
+    return out
+
+
+def write_outputs(rows: list[dict[str, Any]], spec: GridSpec, out: Path) -> None:
+    """results.csv, results.md and the two plots."""
+    with (out / "results.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    summary = summarise(rows)
+    budget = ", ".join(f"{k}={v}" for k, v in sorted(spec.base.items()))
+    lines = ["| arm | input | params | accuracy (mean ± std) | min | max | seeds |", "|---|---|---:|---|---:|---:|---:|"]
+    for s in summary:
+        lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | {100 * s['mean']:.1f} ± {100 * s['std']:.1f} % "
+                     f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} |")
+    text = ("# Ablation results\n\n" + "\n".join(lines) + "\n\n"
+            f"Top-1 accuracy of the final model (no best-epoch selection) on the same unaugmented held-out "
+            f"split of {summary[0]['n_images']} images, exact rectangle metric. Budget shared by every run: "
+            f"{budget}.\n")
+    (out / "results.md").write_text(text)
+    plot(rows, summary, out)
+
+
+def plot(rows: list[dict[str, Any]], summary: list[dict[str, Any]], out: Path) -> None:
+    """accuracy.png (per arm, error bars = std over seeds) and curves.png (val accuracy vs epoch)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.6 * len(summary) + 2, 3.6))
+    labels = [f"{s['arm']}\n({s['input']})" for s in summary]
+    ax.bar(range(len(summary)), [100 * s["mean"] for s in summary], yerr=[100 * s["std"] for s in summary],
+           capsize=4, color="tab:blue", alpha=0.8)
+    for i, s in enumerate(summary):
+        pts = [100 * r["accuracy"] for r in rows if r["arm"] == s["arm"] and r["input"] == s["input"]]
+        ax.scatter([i] * len(pts), pts, color="k", s=10, zorder=3)
+    ax.set_xticks(range(len(summary)), labels, fontsize=8)
+    ax.set_ylabel("validation accuracy (%)")
+    ax.set_ylim(0, 100)
+    fig.tight_layout()
+    fig.savefig(out / "accuracy.png", dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for s in summary:
+        curves = [_curve(Path(r["workdir"])) for r in rows if r["arm"] == s["arm"] and r["input"] == s["input"]]
+        epochs = sorted(set.intersection(*[set(c) for c in curves])) if curves else []
+        if epochs:
+            mean = [100 * statistics.fmean(c[e] for c in curves) for e in epochs]
+            ax.plot(epochs, mean, marker="o", label=f"{s['arm']} ({s['input']})")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("validation accuracy (%), mean over seeds")
+    if ax.lines:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=100)
+    plt.close(fig)
+
+
+def _curve(workdir: Path) -> dict[int, float]:
+    """Validation accuracy per epoch from a run's metrics.csv."""
+    path = workdir / "metrics.csv"
+    if not path.is_file():
+        return {}
+    with path.open() as f:
+        return {int(r["epoch"]): float(r["val_accuracy"]) for r in csv.DictReader(f) if r["val_accuracy"]}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ablation CLI."""
+    ap = argparse.ArgumentParser(description="Run an ablation grid of training runs.")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default=None)
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--models", nargs="+", default=None, help="registered model names (custom grid)")
+    ap.add_argument("--fusion", choices=("on", "off", "both"), default=None, help="HRG-Net layer fusion arms")
+    ap.add_argument("--inputs", nargs="+", choices=("d", "rgb", "rgbd"), default=None)
+    ap.add_argument("--seeds", nargs="+", type=int, default=None)
+    for name, kind in (("epochs", int), ("image_size", int), ("batch_size", int), ("lr", float),
+                       ("max_steps", int), ("synthetic_num", int), ("dataset", str), ("data_dir", str)):
+        ap.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def spec_from_args(args: argparse.Namespace) -> GridSpec:
+    """The preset (default: cpu) with any flags applied on top."""
+    base = PRESETS[args.preset or "cpu"]
+    spec = GridSpec(list(base.arms), list(base.inputs), list(base.seeds), dict(base.base))
+    if args.models:
+        fusion = {"on": [True], "off": [False], "both": [True, False]}[args.fusion or "on"]
+        spec.arms = [Arm(m if not m.startswith("hrgnet") else f"{m}{'' if f else ' (no fusion)'}", m,
+                         {"layer_fusion": f} if m.startswith("hrgnet") else {})
+                     for m in args.models for f in (fusion if m.startswith("hrgnet") else [True])]
+    elif args.fusion:
+        keep = {"on": (True,), "off": (False,), "both": (True, False)}[args.fusion]
+        spec.arms = [a for a in spec.arms if a.overrides.get("layer_fusion", True) in keep or
+                     not a.model.startswith("hrgnet")]
+    if args.inputs:
+        spec.inputs = args.inputs
+    if args.seeds:
+        spec.seeds = args.seeds
+    for name in ("epochs", "image_size", "batch_size", "lr", "max_steps", "synthetic_num", "dataset", "data_dir"):
+        if getattr(args, name) is not None:
+            spec.base[name] = getattr(args, name)
+    return spec
+
+
+def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
+    """CLI entry point."""
+    args = build_parser().parse_args(argv)
+    rows = run_grid(spec_from_args(args), args.out, quiet=args.quiet)
+    print((args.out / "results.md").read_text())
+    return rows
+
+
+if __name__ == "__main__":
+    main()

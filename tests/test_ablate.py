@@ -1,0 +1,64 @@
+"""The ablation grid runs end to end, writes all outputs, and resumes skipping finished arms."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from hrg_jax import ablate
+
+
+def _args(out: Path, data: Path) -> list[str]:
+    return ["--out", str(out), "--models", "ggcnn", "fcn", "--seeds", "0", "--epochs", "1", "--image-size", "32",
+            "--batch-size", "4", "--data-dir", str(data), "--max-steps", "2", "--quiet"]
+
+
+def test_two_arm_grid_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hrg_jax.data import synthetic
+
+    data = synthetic.generate(tmp_path / "data", 16, seed=5, rc=synthetic.RenderConfig(size=48, rgb="raycast"),
+                              progress=False, workers=1)
+    out = tmp_path / "grid"
+    rows = ablate.main(_args(out, data))
+    assert [r["model"] for r in rows] == ["ggcnn", "fcn"]
+    for name in ("results.csv", "results.md", "accuracy.png", "curves.png", "grid.json"):
+        assert (out / name).is_file(), name
+    with (out / "results.csv").open() as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == 2 and {t["arm"] for t in table} == {"ggcnn", "fcn"}
+    md = (out / "results.md").read_text()
+    assert "± " in md and "ggcnn" in md and "Budget shared by every run" in md
+    for r in rows:
+        res = json.loads((Path(r["workdir"]) / "results.json").read_text())
+        assert res["accuracy"] == r["accuracy"] and res["split"] == "val"
+
+    # A rerun trains nothing: finished arms are skipped.
+    calls: list[str] = []
+    import hrg_jax.train as train_mod
+
+    monkeypatch.setattr(train_mod, "train", lambda cfg, **kw: calls.append(cfg.model))
+    again = ablate.main(_args(out, data))
+    assert calls == []
+    assert [r["accuracy"] for r in again] == [r["accuracy"] for r in rows]
+
+    # An interrupted grid (second arm unfinished) continues with that arm only.
+    (Path(rows[1]["workdir"]) / "results.json").unlink()
+    monkeypatch.undo()
+    seen: list[str] = []
+    real_train = train_mod.train
+    monkeypatch.setattr(train_mod, "train", lambda cfg, **kw: (seen.append(cfg.model), real_train(cfg, **kw))[1])
+    ablate.main(_args(out, data))
+    assert seen == ["fcn"]
+
+
+def test_presets_are_fair_grids() -> None:
+    cpu = ablate.PRESETS["cpu"]
+    assert len(cpu.seeds) >= 3 and cpu.base["image_size"] <= 96
+    runs = ablate.run_configs(cpu, Path("out"))
+    assert len(runs) == len(cpu.arms) * len(cpu.inputs) * len(cpu.seeds)
+    budgets = {(c.epochs, c.image_size, c.batch_size, c.lr, c.data_dir, c.synthetic_num) for _, c in runs}
+    assert len(budgets) == 1  # same data and budget for every arm
+    fusion = {c.layer_fusion for a, c in runs if c.model.startswith("hrgnet")}
+    assert fusion == {True, False}
