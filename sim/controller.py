@@ -11,6 +11,7 @@ from sim import robot
 LIMITS = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
 MIN_TCP_Z = 0.015  # keep the pads (6 mm below the TCP) off the table
 GRASP_DEPTH = 0.02  # close this far below the object's top surface
+SAME_TARGET = 0.03  # m: predictions closer than this to the best one are the same target
 
 
 @struct.dataclass
@@ -96,7 +97,12 @@ def merge(ctrl: CtrlState, new: Plan) -> CtrlState:
     """Follow the newest valid plan; keep the most reliable one for the final grasp (§III-C)."""
     pick = lambda a, b, c: jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
     latest = pick(new, ctrl.latest, new.valid)
-    best = pick(new, ctrl.best, new.valid & (new.quality >= ctrl.best.quality))
+    # a prediction on another object (farther than SAME_TARGET from the best) restarts the
+    # record: the final grasp is the most reliable view of the object being approached, not a
+    # far one the hand could not reach in the final descent
+    moved = jnp.linalg.norm(new.xyz[:2] - ctrl.best.xyz[:2]) > SAME_TARGET
+    better = (new.quality >= ctrl.best.quality) | moved | ~ctrl.best.valid
+    best = pick(new, ctrl.best, new.valid & better)
     return ctrl.replace(latest=latest, best=best)
 
 
