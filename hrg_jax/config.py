@@ -23,6 +23,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "synthetic_num": 1200,
         "synthetic_size": 96,
         "synthetic_rgb": "raycast",  # GL rendering costs ~1 s an image on a CPU
+        # At 96 px a camera at 0.2-0.55 m sees objects at the pixel sizes a 224 px camera has
+        # at 0.45-1.25 m (~5 mm a pixel when far), still near and far views.
+        "synthetic_height_min": 0.2,
+        "synthetic_height_max": 0.55,
         "eval_every": 2,
     },
 }
@@ -56,6 +60,8 @@ class TrainConfig:
     synthetic_objects: int = 5
     synthetic_seed: int = 0  # the built-in data's own seed: every training seed sees the same data
     synthetic_rgb: str = "auto"  # auto (MuJoCo's GL renderer if it works) | gl | raycast (fast, no GL)
+    synthetic_height_min: float = 0.35  # camera height above the table (m): near ...
+    synthetic_height_max: float = 1.0  # ... and far views (the paper's key scenario)
     num_workers: int = 2
     max_grasps: int = 64
     top_n: int = 5
@@ -80,6 +86,8 @@ class TrainConfig:
         for name in ("image_size", "batch_size", "epochs", "eval_every", "keep"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if not 0 < self.synthetic_height_min < self.synthetic_height_max:
+            raise ValueError("--synthetic-height-min/max: need 0 < min < max (metres above the table)")
         if not 0 <= self.fold < 5:
             raise ValueError(f"--fold must be in 0..4, got {self.fold}")
         return self

@@ -22,7 +22,8 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
     if cfg.data_dir and (Path(cfg.data_dir) / "synthetic.json").is_file():
         return Path(cfg.data_dir)
     root = Path(cfg.data_dir) if cfg.data_dir else workdir / "data"
-    render = synthetic.RenderConfig(size=cfg.synthetic_size, rgb=cfg.synthetic_rgb)
+    render = synthetic.RenderConfig(size=cfg.synthetic_size, rgb=cfg.synthetic_rgb,
+                                    height=(cfg.synthetic_height_min, cfg.synthetic_height_max))
     sc = scenes.SceneConfig(max_objects=cfg.synthetic_objects)
     return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
 

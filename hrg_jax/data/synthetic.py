@@ -11,6 +11,7 @@ CLI: ``python -m hrg_jax.data.synthetic --out DIR --num N --seed S [--size 224]`
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import logging
 import os
@@ -194,7 +195,8 @@ def generate(out: str | Path, num: int, seed: int = 0, rc: RenderConfig = Render
 def ensure(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = RenderConfig(),
            sc: scenes.SceneConfig = scenes.SceneConfig()) -> Path:
     """Path of a cached synthetic set with these settings, generating it first if absent."""
-    key = f"synthetic_n{num}_s{seed}_px{rc.size}"
+    settings = json.dumps([asdict(rc), asdict(sc)], sort_keys=True, default=list)
+    key = f"synthetic_n{num}_s{seed}_px{rc.size}_{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
     path = Path(cache_dir) / key
     meta = path / "synthetic.json"
     if meta.is_file():
