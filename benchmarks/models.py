@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
                 ok = f"{src} {kind}" in t
                 row.append(f"{t[f'{src} {kind}'] / t[f'jax {kind}']:.2f}" if ok else "-")
             elif k in t:
-                row.append(f"{1e3 * t[k]:.1f}" if k.endswith("fwd") else f"{args.batch_size / t[k]:.1f}")
+                row.append(f"{1e3 * t[k]:.1f}" if k.endswith("fwd") else f"{args.batch_size / t[k]:.2f}")
             else:
                 row.append("-")
         print(" | ".join(row) + (f"  ({note})" if note else ""), flush=True)
