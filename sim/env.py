@@ -157,11 +157,13 @@ def initial_qpos(m_nq: int, q_arm: jax.Array, params: Params, qadr: np.ndarray) 
 
 
 def reset(m: mjx.Model, params: Params, q_start: jax.Array, qadr: np.ndarray) -> State:
-    """Env state at the start pose q_start with its objects placed (pure)."""
+    """Env state at the start pose q_start with its objects placed (pure; kinematics not yet
+    computed: step it once, as sim.rollout and sim.native do, before reading poses)."""
     qpos = initial_qpos(m.nq, q_start, params, qadr)
     ctrl = jnp.concatenate([q_start, jnp.array([robot.FINGER_MAX])])
+    # no mjx.forward here: the rollout's first (settling) control step computes kinematics
+    # with the already-traced mjx.step, which saves a whole trace of the forward pipeline
     d = mjx.make_data(m).replace(qpos=qpos, ctrl=ctrl)
-    d = mjx.forward(m, d)
     z0 = params.half[:, 2] + 1e-3
     return State(d, q_start, jnp.asarray(robot.FINGER_MAX), z0, jnp.asarray(False))
 

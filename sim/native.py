@@ -143,6 +143,7 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
         return merge_b(ctrl, plan), jnp.where(plan.valid[:, None], look_new, look)
 
     opened = np.full(n, robot.FINGER_MAX)
+    batch.step(np.asarray(q_cmd), opened)  # the settling control step of sim.rollout
     if open_loop:
         ctrl, look = perceive(ctrl, look)
     for _ in range(cfg.views):

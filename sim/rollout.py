@@ -39,6 +39,11 @@ def oracle_perception(body: int) -> Perception:
     return Perception(observe, plan, body, "oracle")
 
 
+# jitted so its two call sites (descent, final phases) share one trace of mjx.step: halves
+# the tracing time of a rollout, which dominates a compile-cache hit
+physics = jax.jit(E.physics_step, static_argnums=(4,))
+
+
 def make_episode(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, *,
                  open_loop: bool = False) -> Callable[..., dict[str, jax.Array]]:
     """Pure single-env episode fn(model, params, q_start, net_args) -> outcome dict."""
@@ -48,12 +53,14 @@ def make_episode(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, *,
 
     def episode(m: mjx.Model, params: E.Params, q_start: jax.Array, net: Any) -> dict[str, jax.Array]:
         state = E.reset(m, params, q_start, qadr)
+        # one settling control step at the start pose (also computes the first viewpoint's poses)
+        state = physics(m, state, q_start, jnp.asarray(robot.FINGER_MAX), cfg.substeps)
         ctrl = C.initial_ctrl(q_start)
 
         def control(carry: tuple, goal: jax.Array, rate: float, grip: jax.Array) -> tuple:
             state, ctrl = carry
             ctrl, q = C.control_step(ctrl, state.q_cmd, goal, rate, rate, max_psi)
-            return E.physics_step(m, state, q, grip, cfg.substeps), ctrl
+            return physics(m, state, q, grip, cfg.substeps), ctrl
 
         def perceive(state: E.State, ctrl: C.CtrlState, look: jax.Array) -> tuple:
             plan, look_new = perception.plan(perception.observe_mjx(m, state.data), params, net)
