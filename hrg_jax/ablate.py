@@ -57,9 +57,11 @@ _PAPER_ARMS = [
 ]
 
 PRESETS: dict[str, GridSpec] = {
+    # The quick preset's data and optimiser (hrg_jax/config.py), a shorter budget, 3 seeds.
     "cpu": GridSpec(_CPU_ARMS, ["d"], [0, 1, 2], dict(
-        image_size=64, batch_size=16, epochs=8, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
-        synthetic_num=1000, synthetic_size=96, synthetic_rgb="raycast", eval_every=1)),
+        image_size=96, batch_size=16, epochs=8, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
+        synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
+        synthetic_height_max=0.55, eval_every=1)),
     # The paper's comparison: 10 epochs at 224 (§III-E, Fig. 4d), for a machine with a GPU.
     "paper10": GridSpec(_PAPER_ARMS, ["rgbd"], [0, 1, 2], dict(image_size=224, batch_size=32, epochs=10)),
 }

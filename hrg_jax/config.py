@@ -15,19 +15,20 @@ PRESETS: dict[str, dict[str, Any]] = {
     # A CPU-sized run: a small HRG-Net on small built-in images, minutes on 2 cores.
     "quick": {
         "model": "hrgnet_tiny",
-        "image_size": 64,
+        "image_size": 96,
         "batch_size": 16,
-        "epochs": 12,
+        "epochs": 20,
         "lr": 2e-3,
+        "lr_schedule": "cosine",
         "weight_decay": 1e-4,
-        "synthetic_num": 1200,
+        "synthetic_num": 2400,
         "synthetic_size": 96,
         "synthetic_rgb": "raycast",  # GL rendering costs ~1 s an image on a CPU
         # At 96 px a camera at 0.2-0.55 m sees objects at the pixel sizes a 224 px camera has
         # at 0.45-1.25 m (~5 mm a pixel when far), still near and far views.
         "synthetic_height_min": 0.2,
         "synthetic_height_max": 0.55,
-        "eval_every": 2,
+        "eval_every": 4,
     },
 }
 

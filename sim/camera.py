@@ -50,9 +50,7 @@ def depth_native(m: mujoco.MjModel, d: mujoco.MjData, cam: int, intr: hcam.Camer
 
 def network_input(depth: jax.Array) -> jax.Array:
     """[H, W] z-depth -> [H, W, 1] input preprocessed exactly as training (REFERENCE §4)."""
-    bad = ~jnp.isfinite(depth) | (depth <= 0)  # holes -> farthest valid depth (as fill_depth_holes)
-    far = jnp.max(jnp.where(bad, 0.0, depth))
-    depth = jnp.where(bad, far, depth)
+    depth = preprocess.fill_depth_holes(depth, xp=jnp)  # holes -> farthest valid depth
     return preprocess.normalise_depth(depth, xp=jnp)[..., None]
 
 

@@ -39,13 +39,15 @@ def normalise_rgb(rgb: Any, xp: Any = np) -> Any:
     return x - xp.mean(x, axis=(-3, -2, -1), keepdims=True)
 
 
-def fill_depth_holes(depth: np.ndarray) -> np.ndarray:
-    """Replace invalid depth (<= 0 or non-finite, e.g. stereo holes) by the farthest valid depth."""
-    bad = ~np.isfinite(depth) | (depth <= 0)
-    if not bad.any():
-        return depth
-    fill = float(depth[~bad].max()) if (~bad).any() else 0.0
-    return np.where(bad, fill, depth).astype(np.float32)
+def fill_depth_holes(depth: Any, xp: Any = np) -> Any:
+    """Replace invalid depth (<= 0 or non-finite, e.g. stereo holes) by the farthest valid depth.
+
+    ``xp`` is numpy or jax.numpy: the simulator applies the same rule to its JAX depth.
+    """
+    depth = xp.asarray(depth, dtype=xp.float32)
+    bad = ~xp.isfinite(depth) | (depth <= 0)
+    far = xp.max(xp.where(bad, 0.0, depth))
+    return xp.where(bad, far, depth).astype(xp.float32)
 
 
 def crop_window(shape: tuple[int, int], crop: str = "center", crop_size: int | None = None,
