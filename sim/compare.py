@@ -1,0 +1,108 @@
+"""Closed vs open loop, model vs model, near vs far, 1 vs several objects (paper §III-C, §IV).
+
+    python -m sim.compare --checkpoint hrgnet=runs/quick --checkpoint ggcnn=runs/ggcnn --out results/compare
+
+Every cell is a seeded `sim.sweep` over the same scenes (the seed fixes the scenes, so all
+models and modes grasp the same objects); results.md lists success rates with 95% Wilson
+intervals and their half-widths, and compare.png plots them. The default 400 envs a cell give
+a 95% interval of at most ±4.9 points at any success rate.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from pathlib import Path
+from typing import Any
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The comparison grid."""
+    ap = argparse.ArgumentParser(prog="python -m sim.compare", description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", action="append", required=True, metavar="NAME=DIR",
+                    help="a model to compare (exported model dir or training workdir); repeat")
+    ap.add_argument("--modes", nargs="+", default=["closed", "open"], choices=("closed", "open", "oracle"))
+    ap.add_argument("--heights", nargs="+", type=float, default=[0.3, 0.55], help="near and far z_max (m)")
+    ap.add_argument("--objects", nargs="+", type=int, default=[1, 3])
+    ap.add_argument("--num-envs", type=int, default=400)
+    ap.add_argument("--resolution", type=int, default=96)
+    ap.add_argument("--physics", choices=("mjx", "native"), default="mjx")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("results/compare"))
+    return ap.parse_args(argv)
+
+
+def cells(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Every (model, mode, start height, objects) cell of the grid."""
+    models = [c.split("=", 1) for c in args.checkpoint]
+    for m in models:
+        if len(m) != 2 or not m[0] or not m[1]:
+            raise SystemExit(f"--checkpoint wants NAME=DIR, got {'='.join(m)!r}")
+    return [{"model": name, "checkpoint": ckpt, "mode": mode, "start_height": h, "objects": k}
+            for (name, ckpt), mode, h, k in itertools.product(models, args.modes, args.heights, args.objects)]
+
+
+def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Run every cell not finished yet (each writes OUT/cells/NAME/summary.json); then the report."""
+    from sim import sweep
+
+    rows = []
+    for cell in cells(args):
+        name = f"{cell['model']}_{cell['mode']}_z{cell['start_height']:g}_k{cell['objects']}"
+        out = args.out / "cells" / name
+        if not (out / "summary.json").is_file():
+            sweep.run(sweep.parse_args([
+                "--checkpoint", cell["checkpoint"], "--mode", cell["mode"], "--start-height", str(cell["start_height"]),
+                "--objects", str(cell["objects"]), "--num-envs", str(args.num_envs), "--resolution",
+                str(args.resolution), "--physics", args.physics, "--seed", str(args.seed), "--out", str(out)]))
+        s = json.loads((out / "summary.json").read_text())
+        rows.append({**cell, "success_rate": s["success_rate"], "ci95": s["ci95"], "num_envs": s["num_envs"],
+                     "grasps_per_s": s["grasps_per_s"]})
+    report(rows, args)
+    return rows
+
+
+def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
+    """results.md, results.json and compare.png."""
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
+    lines = ["| model | mode | start height (m) | objects | success | 95% interval | ± | envs |",
+             "|---|---|---:|---:|---:|---|---:|---:|"]
+    for r in rows:
+        lo, hi = r["ci95"]
+        lines.append(f"| {r['model']} | {r['mode']} | {r['start_height']:g} | {r['objects']} | "
+                     f"{100 * r['success_rate']:.1f}% | {100 * lo:.1f}-{100 * hi:.1f}% | {50 * (hi - lo):.1f} | "
+                     f"{r['num_envs']} |")
+    (args.out / "results.md").write_text(
+        "# Closed-loop grasping comparison\n\n" + "\n".join(lines) +
+        f"\n\nSeed {args.seed} (the same scenes in every cell), {args.physics} physics, "
+        f"{args.resolution} px eye-in-hand depth.\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6, 0.5 * len(rows) + 2), 3.8))
+    xs = range(len(rows))
+    rates = [100 * r["success_rate"] for r in rows]
+    err = [[100 * (r["success_rate"] - r["ci95"][0]) for r in rows], [100 * (r["ci95"][1] - r["success_rate"]) for r in rows]]
+    colours = ["tab:blue" if r["mode"] == "closed" else "tab:orange" if r["mode"] == "open" else "tab:gray" for r in rows]
+    ax.bar(xs, rates, yerr=err, capsize=3, color=colours)
+    ax.set_xticks(list(xs), [f"{r['model']}\n{r['mode']}\nz{r['start_height']:g} k{r['objects']}" for r in rows],
+                  fontsize=6)
+    ax.set_ylabel("grasp success (%)")
+    ax.set_ylim(0, 100)
+    fig.tight_layout()
+    fig.savefig(args.out / "compare.png", dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """CLI entry point."""
+    args = parse_args(argv)
+    run(args)
+    print((args.out / "results.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
