@@ -53,6 +53,14 @@ class BadLog:
         return [{"file": e.path, "line": e.line, "reason": e.reason} for e in self.entries.values()]
 
 
+def skip_or_raise(err: DatasetError, skip_bad: bool, bad: BadLog | None) -> None:
+    """Under ``skip_bad`` record the bad sample or line (the caller skips it); else raise."""
+    if not skip_bad:
+        raise err
+    if bad is not None:
+        bad.add(err)
+
+
 def read_rgb(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     """RGB uint8 [H,W,3] from an image file, or DatasetError naming the file."""
     if not Path(path).is_file():

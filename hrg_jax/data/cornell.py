@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hrg_jax.data.base import BadLog, DatasetError, RawSample, read_depth, read_rgb
+from hrg_jax.data.base import BadLog, DatasetError, RawSample, read_depth, read_rgb, skip_or_raise
 from hrg_jax.grasp import corners_to_rect
 
 log = logging.getLogger("hrg_jax.data")
@@ -44,10 +44,7 @@ def parse_rects(path: Path, skip_bad: bool = False, bad: BadLog | None = None) -
                 except ValueError:
                     raise DatasetError(path, f"non-numeric corner {' '.join(fields)!r}", n)
         except DatasetError as err:
-            if not skip_bad:
-                raise
-            if bad is not None:
-                bad.add(err)
+            skip_or_raise(err, skip_bad, bad)
             continue
         if not np.all(np.isfinite(pts)):
             continue  # the dataset marks unusable rectangles with NaN: skip silently

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hrg_jax.data.base import (BadLog, DatasetError, RawSample, read_depth, read_gray, read_rgb,
+from hrg_jax.data.base import (BadLog, DatasetError, RawSample, read_depth, read_gray, read_rgb, skip_or_raise,
                                write_depth, write_mask, write_rgb)
 
 DEPTH_SUFFIX = {"perfect": "_perfect_depth.tiff", "stereo": "_stereo_depth.tiff"}
@@ -46,10 +46,7 @@ def parse_grasps(path: Path, skip_bad: bool = False, bad: BadLog | None = None) 
             if w <= 0 or h <= 0:
                 raise DatasetError(path, f"opening w={w} and jaw h={h} must be positive", lineno)
         except DatasetError as err:
-            if not skip_bad:
-                raise
-            if bad is not None:
-                bad.add(err)
+            skip_or_raise(err, skip_bad, bad)
             continue
         rows.append((y, x, -np.deg2rad(theta), w, h))
     if not rows:
