@@ -16,6 +16,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (REFERENCE §1), recorded in model.json
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register
 
@@ -24,7 +25,6 @@ __all__ = ["get", "names", "param_count", "register", "save", "load", "load_vari
 
 # Input modes and their channel counts (channel order depth, R, G, B for rgbd).
 INPUT_CHANNELS = {"d": 1, "rgb": 3, "rgbd": 4}
-WIDTH_SCALE = 150.0  # width map = opening px / 150 (REFERENCE §1); recorded with each checkpoint
 
 
 def save(
