@@ -159,9 +159,11 @@ def test_hrgnet_training_step_matches_torch() -> None:
     torch.manual_seed(0)
     net = randomise_bn(torch_model("hrgnet_tiny", 4)).train()
     m = models.get("hrgnet_tiny", 4)
-    v = to_variables({k: t.numpy() for k, t in net.state_dict().items()}, m, 4)
+    # Copies: t.numpy() shares memory with the torch buffers that the train-mode forward below
+    # updates in place, and JAX may read its inputs asynchronously (zero-copy on CPU).
+    v = to_variables({k: t.numpy().copy() for k, t in net.state_dict().items()}, m, 4)
     x = np.random.default_rng(5).normal(size=(2, 32, 32, 4)).astype(np.float32)
-    out, upd = jax.jit(lambda v, x: m.apply(v, x, train=True, mutable=["batch_stats"]))(v, x)
+    out, upd = jax.block_until_ready(jax.jit(lambda v, x: m.apply(v, x, train=True, mutable=["batch_stats"]))(v, x))
     ref = net(nchw(x))
     for k in layers.HEADS:
         np.testing.assert_allclose(np.asarray(out[k]), ref[k].detach().numpy(), atol=1e-4)
