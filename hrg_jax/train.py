@@ -110,9 +110,8 @@ def make_eval_step(module: Any, loss: str, top_n: int) -> Callable:
         gt, gv = batch["grasps"], batch["grasps_valid"]
         top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)
         topn = grasp_correct(dec.rects, dec.valid, gt, gv)
-        losses = sum(jnp.mean((out[k] - batch[k]) ** 2, axis=(1, 2)) for k in MAPS) if loss == "mse" else sum(
-            jnp.mean(jnp.where(jnp.abs(out[k] - batch[k]) < 1, 0.5 * (out[k] - batch[k]) ** 2,
-                               jnp.abs(out[k] - batch[k]) - 0.5), axis=(1, 2)) for k in MAPS)
+        per_image = jax.vmap(lambda p, t: map_loss(p, t, loss))  # the training loss, one value an image
+        losses = sum(per_image(out[k], batch[k]) for k in MAPS)
         return {"top1": top1, "topn": topn, "loss": losses}
 
     return step
