@@ -46,7 +46,8 @@ def main() -> None:
 
     cfg = E.SimConfig()
     mj = E.build_model(cfg)
-    bodies, geoms, qadr = E.object_ids(mj, cfg.num_objects)
+    idx = E.object_index(mj, cfg)
+    bodies, qadr = idx.bodies, idx.qadr
     intr = cam.intrinsics(args.resolution)
     if args.checkpoint:
         pred = models.load(args.checkpoint)
@@ -64,7 +65,7 @@ def main() -> None:
     for n in args.envs:
         n_pad = -(-n // ndev) * ndev
         params = E.params_from_scenes(args.seed, n_pad, cfg)
-        mb, in_axes = E.batch_model(m, params, bodies, geoms)
+        mb, in_axes = E.batch_model(m, params, idx)
         mb, params_s = R.shard_envs(mb, in_axes, params)
         fn = R.make_rollout(cfg, qadr, perception, in_axes)
         t0 = time.perf_counter()

@@ -119,4 +119,6 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
             look = entropy_look(maps["pos"], depth, cam_pos, cam_mat, intr)
         return p, look
 
-    return Perception(observe, plan, body, "network")
+    key = (f"network {module!r} intr={intr} cam={cam} body={body} viewpoint={viewpoint} "
+           f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}")
+    return Perception(observe, plan, body, "network", key)

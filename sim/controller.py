@@ -106,16 +106,15 @@ def merge(ctrl: CtrlState, new: Plan) -> CtrlState:
     return ctrl.replace(latest=latest, best=best)
 
 
-def oracle_plan(obj_pos: jax.Array, obj_mat: jax.Array, half: jax.Array) -> Plan:
-    """The true object pose as a grasp: close across its shorter horizontal side."""
-    narrow_x = half[0] <= half[1]
-    axis = jnp.where(narrow_x, obj_mat[:, 0], obj_mat[:, 1])
+def oracle_plan(obj_pos: jax.Array, obj_mat: jax.Array, grasp: jax.Array) -> Plan:
+    """The true object pose with the object-frame grasp (x, y, z, yaw, opening) of
+    sim.env.oracle_grasp, as a world-frame plan (invalid if the object has no grasp)."""
+    xyz = obj_pos + obj_mat @ jnp.array([grasp[0], grasp[1], grasp[2]])
+    axis = obj_mat @ jnp.array([jnp.cos(grasp[3]), jnp.sin(grasp[3]), 0.0])
     psi = jnp.arctan2(axis[1], axis[0])
-    opening = 2 * jnp.where(narrow_x, half[0], half[1])
-    top = obj_pos[2] + half[2]
-    z = jnp.clip(top - GRASP_DEPTH, MIN_TCP_Z, None)
-    return Plan(jnp.array([obj_pos[0], obj_pos[1], z]), psi, opening, jnp.asarray(1.0),
-                jnp.asarray(True))
+    ok = jnp.all(jnp.isfinite(grasp))
+    xyz = jnp.where(ok, xyz.at[2].set(jnp.maximum(xyz[2], MIN_TCP_Z)), obj_pos)
+    return Plan(xyz, jnp.where(ok, psi, 0.0), jnp.where(ok, grasp[4], 0.0), jnp.where(ok, 1.0, -1.0), ok)
 
 
 def grip_open(plan: Plan) -> jax.Array:

@@ -14,11 +14,32 @@ from mujoco import mjx
 from sim import robot
 
 
+# Object kinds the simulator builds: those of hrg_jax.scenes made of primitive parts. The
+# generator's "prism" and "wedge" are convex meshes, whose vertices MJX fixes when the model is
+# put on the device, so one batched model cannot give each env its own mesh size.
+SIM_KINDS: tuple[str, ...] = ("box", "sphere", "capsule_lying", "capsule_standing", "L", "T")
+REST_Z = 1e-3  # object body frames (their bottoms) start this far above the table
+
+# Model fields that differ between envs, and the rows they live in (object geoms, bodies, dofs).
+# All come from compiling each env's own scene, so masses, inertias, centres of mass and the
+# constraint weights are MuJoCo's own, the same on the MJX and native paths.
+RANDOMISED_FIELDS: dict[str, str] = {
+    "geom_size": "geoms", "geom_pos": "geoms", "geom_quat": "geoms", "geom_rbound": "geoms",
+    "geom_aabb": "geoms", "geom_friction": "geoms",
+    "body_mass": "bodies", "body_subtreemass": "bodies", "body_inertia": "bodies",
+    "body_ipos": "bodies", "body_iquat": "bodies", "body_invweight0": "bodies",
+    "dof_invweight0": "dofs", "dof_M0": "dofs",
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """One closed-loop grasp episode: scene ranges, timing (control steps of substeps x 5 ms)."""
 
     num_objects: int = 1
+    # object kind of each slot, cycled over the slots: one batched MJX model needs one structure,
+    # so slot k holds the same kind in every env (sizes, poses, friction and mass vary)
+    kinds: tuple[str, ...] = ("box",)
     start_height: float = 0.45  # z_max: TCP height above the table at the start (paper §III-C)
     substeps: int = 8  # physics steps per control step (40 ms control period)
     views: int = 6  # viewpoints during the descent (network called at each, paper §III-C)
@@ -32,13 +53,35 @@ class SimConfig:
     pregrasp_offset: float = 0.05  # m above the grasp height at the last viewpoint
     lift_height: float = 0.15
     success_height: float = 0.08  # object >= 8 cm above its start after the hold
-    half_xy: tuple[float, float] = (0.015, 0.025)  # box half extents (m), opening <= 0.08 m
+    # scene ranges handed to hrg_jax.scenes (sized so every object fits the 8 cm opening)
+    half_xy: tuple[float, float] = (0.015, 0.025)  # box horizontal half extents (m)
     half_z: tuple[float, float] = (0.02, 0.035)
+    radius: tuple[float, float] = (0.015, 0.03)  # spheres and capsules
+    capsule_half_length: tuple[float, float] = (0.015, 0.04)
+    thickness: tuple[float, float] = (0.015, 0.03)  # arms of L and T shapes
     friction: tuple[float, float] = (0.7, 1.2)
-    mass: tuple[float, float] = (0.05, 0.2)
-    spawn_radius: float = 0.05  # single-object scenes: centre jitter around (0, 0)
-    ring_radius: float = 0.1  # multi-object scenes: objects on a ring around the centre
+    density: float = 500.0  # kg/m^3: 8-120 g objects
+    workspace_half: float = 0.12  # object centres within +-w of the workspace centre
     max_contact_points: int = -1  # a cap below the real count made MJX grasps slip (issue 6)
+
+    def __post_init__(self) -> None:
+        bad = [k for k in self.kinds if k not in SIM_KINDS]
+        if not self.kinds or bad:
+            raise ValueError(f"SimConfig.kinds: {bad or 'empty'} not simulated; choose from {SIM_KINDS}")
+
+    def slot_kind(self, k: int) -> str:
+        """Object kind of slot k (the same in every env)."""
+        return self.kinds[k % len(self.kinds)]
+
+    def scene_config(self) -> Any:
+        """The hrg_jax.scenes ranges of this config."""
+        from hrg_jax import scenes
+
+        return scenes.SceneConfig(
+            min_objects=self.num_objects, max_objects=self.num_objects, kinds=self.kinds,
+            workspace_half=self.workspace_half, half_size=self.half_xy, half_height=self.half_z,
+            radius=self.radius, capsule_half_length=self.capsule_half_length,
+            thickness=self.thickness, friction=self.friction, density=self.density)
 
     @property
     def control_dt(self) -> float:
@@ -54,13 +97,12 @@ class SimConfig:
 
 @struct.dataclass
 class Params:
-    """Per-env randomised scene parameters (leading env axis when batched)."""
+    """Per-env scene (leading env axis when batched): model rows, start poses, oracle grasps."""
 
-    half: jax.Array  # [K, 3] box half extents
-    friction: jax.Array  # [K] sliding friction
-    mass: jax.Array  # [K]
-    xy: jax.Array  # [K, 2] spawn position
+    fields: dict[str, jax.Array]  # RANDOMISED_FIELDS name -> values at that field's object rows
+    xy: jax.Array  # [K, 2] object positions on the table
     yaw: jax.Array  # [K]
+    grasp: jax.Array  # [K, 5] an antipodal grasp in the object frame: x, y, z, yaw, opening
 
 
 @struct.dataclass
@@ -74,73 +116,78 @@ class State:
     failed: jax.Array  # [] bool: physics blew up (NaN), env frozen
 
 
-def objects_xml(num_objects: int) -> str:
-    """Free box bodies obj0..objK-1 (sizes, friction, poses overwritten per env)."""
+@dataclasses.dataclass(frozen=True)
+class ObjectIndex:
+    """Where the objects live in the model: body, geom and dof rows, free-joint qpos addresses."""
+
+    bodies: np.ndarray  # [K]
+    geoms: np.ndarray  # [sum of parts], slot by slot
+    dofs: np.ndarray  # [6K]
+    qadr: np.ndarray  # [K]
+
+    def rows(self, field: str) -> np.ndarray:
+        """Rows of a RANDOMISED_FIELDS field."""
+        return getattr(self, RANDOMISED_FIELDS[field])
+
+
+def _part_geom(name: str, part: Any, friction: float, density: float) -> str:
+    """One object part as an MJCF geom of the simulator (collision bits, shared material)."""
     c, a = robot.OBJECT_BITS
-    return "".join(
-        f'<body name="obj{k}" pos="{0.3 * k} 0.5 0.03"><freejoint name="obj{k}_joint"/>'
-        f'<geom name="obj{k}_geom" type="box" size="0.02 0.02 0.02" mass="0.1" condim="3" '
-        f'friction="1 0.02 0.001" contype="{c}" conaffinity="{a}" material="object"/></body>'
-        for k in range(num_objects)
-    )
+    return (f'<geom name="{name}" type="{part.type}" size="{_fmt(part.size)}" pos="{_fmt(part.pos)}" '
+            f'quat="{_fmt(part.quat)}" density="{density:g}" condim="3" friction="{friction:.6g} 0.02 0.001" '
+            f'contype="{c}" conaffinity="{a}" material="object"/>')
 
 
-def build_model(cfg: SimConfig) -> mujoco.MjModel:
-    """Compiled MuJoCo model of the Panda, the table and cfg.num_objects box objects."""
-    xml = robot.scene_xml("", objects_xml(cfg.num_objects), max_contact_points=cfg.max_contact_points)
+def _fmt(values: Any) -> str:
+    """Space-separated floats for MJCF attributes (full float64 precision)."""
+    return " ".join(repr(float(v)) for v in values)
+
+
+def objects_xml(cfg: SimConfig, objects: tuple | None = None) -> str:
+    """Free bodies obj0..objK-1; geoms obj{k}_g{j} are the parts of hrg_jax.scenes objects.
+
+    objects=None writes placeholders of each slot's kind (the template whose rows every env
+    overwrites); otherwise the given scenes.ObjectSpec per slot.
+    """
+    from hrg_jax import scenes
+
+    sc = cfg.scene_config()
+    bodies = []
+    for k in range(cfg.num_objects):
+        if objects is None:
+            _, parts, _ = scenes._make_object(cfg.slot_kind(k), np.random.default_rng(k), sc)
+            friction, xy = 1.0, (0.3 * k, 0.5)
+        else:
+            parts, friction, xy = objects[k].parts, objects[k].friction, objects[k].pos[:2]
+        geoms = "".join(_part_geom(f"obj{k}_g{j}", p, friction, cfg.density) for j, p in enumerate(parts))
+        bodies.append(f'<body name="obj{k}" pos="{_fmt(xy)} {REST_Z}"><freejoint name="obj{k}_joint"/>'
+                      f"{geoms}</body>")
+    return "".join(bodies)
+
+
+def build_model(cfg: SimConfig, objects: tuple | None = None) -> mujoco.MjModel:
+    """Compiled MuJoCo model of the Panda, the table and the objects (placeholders if None)."""
+    xml = robot.scene_xml("", objects_xml(cfg, objects), max_contact_points=cfg.max_contact_points)
     return mujoco.MjModel.from_xml_string(xml)
 
 
-def object_ids(m: mujoco.MjModel, num_objects: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Body ids, geom ids and qpos addresses of the objects."""
-    bodies = np.array([m.body(f"obj{k}").id for k in range(num_objects)])
-    geoms = np.array([m.geom(f"obj{k}_geom").id for k in range(num_objects)])
-    qadr = np.array([m.jnt_qposadr[m.joint(f"obj{k}_joint").id] for k in range(num_objects)])
-    return bodies, geoms, qadr
+def object_index(m: mujoco.MjModel, cfg: SimConfig) -> ObjectIndex:
+    """Body, geom and dof rows and qpos addresses of cfg's objects in m."""
+    bodies = np.array([m.body(f"obj{k}").id for k in range(cfg.num_objects)])
+    geoms = np.concatenate([np.arange(m.body_geomadr[b], m.body_geomadr[b] + m.body_geomnum[b]) for b in bodies])
+    joints = [m.joint(f"obj{k}_joint").id for k in range(cfg.num_objects)]
+    dofs = np.concatenate([m.jnt_dofadr[j] + np.arange(6) for j in joints])
+    return ObjectIndex(bodies, geoms, dofs, np.array([m.jnt_qposadr[j] for j in joints]))
 
 
-def sample_params(rng: jax.Array, cfg: SimConfig) -> Params:
-    """Random object sizes, friction, masses and poses for one env (vmap over rng)."""
-    k = cfg.num_objects
-    keys = jax.random.split(rng, 6)
-    u = lambda key, lo_hi, shape: jax.random.uniform(key, shape, minval=lo_hi[0], maxval=lo_hi[1])
-    half = jnp.concatenate([u(keys[0], cfg.half_xy, (k, 2)), u(keys[1], cfg.half_z, (k, 1))], -1)
-    if k == 1:
-        xy = jax.random.uniform(keys[2], (1, 2), minval=-cfg.spawn_radius, maxval=cfg.spawn_radius)
-    else:  # a ring with a random phase keeps objects apart without rejection sampling
-        phase = jax.random.uniform(keys[2], (), maxval=2 * jnp.pi)
-        ang = phase + 2 * jnp.pi * jnp.arange(k) / k
-        xy = cfg.ring_radius * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
-    yaw = jax.random.uniform(keys[3], (k,), minval=-jnp.pi, maxval=jnp.pi)
-    return Params(half, u(keys[4], cfg.friction, (k,)), u(keys[5], cfg.mass, (k,)), xy, yaw)
+def apply_params(m: mjx.Model, params: Params, idx: ObjectIndex) -> mjx.Model:
+    """Model with one env's object rows written in."""
+    return m.tree_replace({f: getattr(m, f).at[idx.rows(f)].set(v) for f, v in params.fields.items()})
 
 
-def box_inertia(half: jax.Array, mass: jax.Array) -> jax.Array:
-    """Principal inertia of a solid box from half extents [..., 3] and mass [...]."""
-    sq = half ** 2
-    return mass[..., None] / 3 * jnp.stack([sq[..., 1] + sq[..., 2], sq[..., 0] + sq[..., 2],
-                                            sq[..., 0] + sq[..., 1]], -1)
-
-
-def apply_params(m: mjx.Model, params: Params, bodies: np.ndarray, geoms: np.ndarray) -> mjx.Model:
-    """Model with one env's object sizes, friction and masses written in."""
-    return m.tree_replace({
-        "geom_size": m.geom_size.at[geoms].set(params.half),
-        "geom_rbound": m.geom_rbound.at[geoms].set(jnp.linalg.norm(params.half, axis=-1)),
-        "geom_friction": m.geom_friction.at[geoms, 0].set(params.friction),
-        "body_mass": m.body_mass.at[bodies].set(params.mass),
-        "body_inertia": m.body_inertia.at[bodies].set(box_inertia(params.half, params.mass)),
-    })
-
-
-RANDOMISED_FIELDS = ("geom_size", "geom_rbound", "geom_friction", "body_mass", "body_inertia")
-
-
-def batch_model(m: mjx.Model, params: Params, bodies: np.ndarray, geoms: np.ndarray) -> tuple[mjx.Model, Any]:
+def batch_model(m: mjx.Model, params: Params, idx: ObjectIndex) -> tuple[mjx.Model, Any]:
     """Batched MJX model (randomised fields carry a leading env axis) and its vmap in_axes."""
-    fields = jax.vmap(
-        lambda p: {f: getattr(apply_params(m, p, bodies, geoms), f) for f in RANDOMISED_FIELDS}
-    )(params)
+    fields = jax.vmap(lambda p: {f: getattr(apply_params(m, p, idx), f) for f in RANDOMISED_FIELDS})(params)
     in_axes = jax.tree_util.tree_map(lambda _: None, m).tree_replace({f: 0 for f in RANDOMISED_FIELDS})
     return m.tree_replace(fields), in_axes
 
@@ -148,7 +195,7 @@ def batch_model(m: mjx.Model, params: Params, bodies: np.ndarray, geoms: np.ndar
 def initial_qpos(m_nq: int, q_arm: jax.Array, params: Params, qadr: np.ndarray) -> jax.Array:
     """Full qpos: arm joints, fingers open, objects resting on the table at their poses."""
     qpos = jnp.zeros(m_nq).at[:7].set(q_arm).at[7:9].set(robot.FINGER_MAX)
-    z = params.half[:, 2] + 1e-3
+    z = jnp.full_like(params.yaw, REST_Z)
     quat = jnp.stack([jnp.cos(params.yaw / 2), 0 * params.yaw, 0 * params.yaw,
                       jnp.sin(params.yaw / 2)], -1)
     obj = jnp.concatenate([params.xy, z[:, None], quat], -1)  # [K, 7]
@@ -164,7 +211,7 @@ def reset(m: mjx.Model, params: Params, q_start: jax.Array, qadr: np.ndarray) ->
     # no mjx.forward here: the rollout's first (settling) control step computes kinematics
     # with the already-traced mjx.step, which saves a whole trace of the forward pipeline
     d = mjx.make_data(m).replace(qpos=qpos, ctrl=ctrl)
-    z0 = params.half[:, 2] + 1e-3
+    z0 = jnp.full_like(params.yaw, REST_Z)
     return State(d, q_start, jnp.asarray(robot.FINGER_MAX), z0, jnp.asarray(False))
 
 
@@ -200,28 +247,79 @@ def success(state: State, qadr: np.ndarray, cfg: SimConfig) -> jax.Array:
     return lifted & holding & ~state.failed
 
 
-def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig) -> Params:
-    """Per-env box scenes from THE scene generator (hrg_jax.scenes), seeded per env.
-
-    The batched MJX model needs one structure, so every env holds cfg.num_objects boxes; a
-    scene with fewer placed objects parks the rest outside the workspace.
-    """
+def oracle_grasp(obj: Any, cfg: Any) -> np.ndarray:
+    """(x, y, z, yaw, opening) in the object frame: of the generator's collision-free antipodal
+    grasps of this object alone, the widest jaw nearest its footprint centre; NaN if none."""
     from hrg_jax import scenes
 
-    sc = scenes.SceneConfig(min_objects=cfg.num_objects, max_objects=cfg.num_objects, kinds=("box",),
-                            half_size=cfg.half_xy, half_height=cfg.half_z, friction=cfg.friction)
-    k = cfg.num_objects
-    half, fric, mass = np.zeros((num_envs, k, 3)), np.ones((num_envs, k)), np.ones((num_envs, k))
-    xy, yaw = np.zeros((num_envs, k, 2)), np.zeros((num_envs, k))
+    g = scenes.grasp_candidates(scenes.Scene((obj,), cfg))
+    if len(g) == 0:
+        return np.full(5, np.nan)
+    c, s = np.cos(obj.yaw), np.sin(obj.yaw)
+    rel = g.center[:, :2] - np.asarray(obj.pos[:2])
+    local = np.c_[c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]]
+    centre = np.mean([p.pos[:2] for p in obj.parts], axis=0)
+    best = int(np.lexsort((np.linalg.norm(local - centre, axis=1), -g.jaw))[0])
+    return np.array([*local[best], g.center[best, 2] - obj.pos[2], g.yaw[best] - obj.yaw, g.opening[best]])
+
+
+def env_scenes(seed: int, num_envs: int, cfg: SimConfig) -> list[tuple]:
+    """Per-env objects (scenes.ObjectSpec per slot) from THE scene generator, seeded per env.
+
+    Slot k gets kind cfg.slot_kind(k); a scene where the generator could not place every
+    object is redrawn from the next sub-seed (deterministic)."""
+    from hrg_jax import scenes
+
+    out = []
     for i in range(num_envs):
-        scene = scenes.sample_scene(np.random.default_rng([seed, i]), sc)
-        for j in range(k):
-            if j < len(scene.objects):
-                o = scene.objects[j]
-                half[i, j], fric[i, j], yaw[i, j] = o.size[:3], o.friction, o.yaw
-                xy[i, j] = o.pos[:2]
-            else:  # parked off the workspace
-                half[i, j], xy[i, j] = (0.02, 0.02, 0.02), (0.4, 0.4 + 0.1 * j)
-            mass[i, j] = sc.density * 8 * np.prod(half[i, j])
-    f32 = lambda a: jnp.asarray(a, jnp.float32)
-    return Params(f32(half), f32(fric), f32(mass), f32(xy), f32(yaw))
+        for attempt in range(20):
+            rng = np.random.default_rng([seed, i, attempt])
+            objs: list[Any] = []
+            for k in range(cfg.num_objects):  # one object of the slot's kind, placed among the others
+                sc = dataclasses.replace(cfg.scene_config(), kinds=(cfg.slot_kind(k),), min_objects=1,
+                                         max_objects=1)
+                placed = _place(rng, sc, objs)
+                if placed is None:
+                    break
+                objs.append(placed)
+            if len(objs) == cfg.num_objects:
+                out.append(tuple(objs))
+                break
+        else:
+            raise ValueError(f"could not place {cfg.num_objects} objects of kinds {cfg.kinds} in a "
+                             f"{2 * cfg.workspace_half:.2f} m workspace (env {i}, seed {seed}); "
+                             "use fewer objects or a larger workspace_half")
+    return out
+
+
+def _place(rng: np.random.Generator, sc: Any, others: list, tries: int = 60) -> Any:
+    """One object of sc's kind from the generator, clear of `others`, or None."""
+    from hrg_jax import scenes
+
+    for _ in range(tries):
+        for obj in scenes.sample_scene(rng, sc).objects:
+            if all(np.hypot(*np.subtract(obj.pos[:2], o.pos[:2])) > obj.radius + o.radius + sc.min_gap
+                   for o in others):
+                return obj
+    return None
+
+
+def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig) -> Params:
+    """Per-env Params: each env's scene compiled by MuJoCo, its object rows read back."""
+    scenes_ = env_scenes(seed, num_envs, cfg)
+    template_idx = object_index(build_model(cfg), cfg)
+    rows: dict[str, list] = {f: [] for f in RANDOMISED_FIELDS}
+    xy, yaw, grasp = [], [], []
+    sc = cfg.scene_config()
+    for objs in scenes_:
+        m = build_model(cfg, objs)
+        idx = object_index(m, cfg)
+        if len(idx.geoms) != len(template_idx.geoms):
+            raise AssertionError("an env's objects have a different structure from the template")
+        for f in RANDOMISED_FIELDS:
+            rows[f].append(np.array(getattr(m, f)[idx.rows(f)]))
+        xy.append([o.pos[:2] for o in objs])
+        yaw.append([o.yaw for o in objs])
+        grasp.append([oracle_grasp(o, sc) for o in objs])
+    f32 = lambda a: jnp.asarray(np.asarray(a), jnp.float32)
+    return Params({f: f32(v) for f, v in rows.items()}, f32(xy), f32(yaw), f32(grasp))

@@ -30,19 +30,22 @@ class _Qpos:
     qpos: jax.Array
 
 
-def env_models(mj: mujoco.MjModel, params: E.Params, bodies: np.ndarray, geoms: np.ndarray) -> list[mujoco.MjModel]:
-    """One MjModel per env with its randomised fields written in (as env.apply_params)."""
-    p = jax.device_get(params)
-    inertia = np.asarray(E.box_inertia(jnp.asarray(p.half), jnp.asarray(p.mass)))
+def env_models(mj: mujoco.MjModel, params: E.Params, idx: E.ObjectIndex) -> list[mujoco.MjModel]:
+    """One MjModel per env with its object rows written in (as env.apply_params does on MJX).
+
+    The template's compile-time shortcuts for the objects (same-frame and simple-body flags)
+    are switched off, as they depend on the sizes each env overwrites."""
+    template = copy.deepcopy(mj)
+    template.body_sameframe[idx.bodies] = 0
+    template.geom_sameframe[idx.geoms] = 0
+    template.body_simple[idx.bodies] = 0
+    template.dof_simplenum[idx.dofs] = 0
+    fields = jax.device_get(params.fields)
     out = []
-    for i in range(p.mass.shape[0]):
-        m = copy.deepcopy(mj)
-        m.geom_size[geoms] = p.half[i]
-        m.geom_rbound[geoms] = np.linalg.norm(p.half[i], axis=-1)
-        m.geom_aabb[geoms, 3:] = p.half[i]
-        m.geom_friction[geoms, 0] = p.friction[i]
-        m.body_mass[bodies] = p.mass[i]
-        m.body_inertia[bodies] = inertia[i]
+    for i in range(params.yaw.shape[0]):
+        m = copy.deepcopy(template)
+        for f, v in fields.items():
+            getattr(m, f)[idx.rows(f)] = v[i]
         out.append(m)
     return out
 
@@ -53,8 +56,9 @@ class NativeBatch:
     def __init__(self, cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
                  nthread: int | None = None) -> None:
         self.cfg = cfg
-        self.bodies, self.geoms, self.qadr = E.object_ids(mj, cfg.num_objects)
-        self.models = env_models(mj, params, self.bodies, self.geoms)
+        self.index = E.object_index(mj, cfg)
+        self.qadr = self.index.qadr
+        self.models = env_models(mj, params, self.index)
         n = len(self.models)
         nthread = nthread or min(n, os.cpu_count() or 1)
         self.datas = [mujoco.MjData(mj) for _ in range(nthread)]
@@ -68,7 +72,7 @@ class NativeBatch:
             d.qpos[:] = qpos[i]
             mujoco.mj_forward(m, d)
             mujoco.mj_getState(m, d, self.state[i], SPEC)
-        self.z0 = np.asarray(params.half[:, :, 2]) + 1e-3
+        self.z0 = np.full(np.shape(params.yaw), E.REST_Z)
         self.failed = np.zeros(n, bool)
         self.pool = mj_rollout.Rollout(nthread=nthread if nthread > 1 else 0)
 

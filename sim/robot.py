@@ -165,7 +165,7 @@ def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_p
     return f"""<mujoco model="panda_grasp">
 <compiler angle="radian" autolimits="true"/>
 <option timestep="0.005" integrator="implicitfast" iterations="5" ls_iterations="8"
- cone="pyramidal" impratio="1"><flag eulerdamp="disable"/></option>
+ cone="pyramidal" impratio="10"><flag eulerdamp="disable"/></option>
 {numeric}
 <visual><global offwidth="640" offheight="480"/></visual>
 <asset>

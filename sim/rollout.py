@@ -2,10 +2,14 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import time
+from pathlib import Path
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mujoco import mjx
@@ -24,6 +28,7 @@ class Perception:
     plan: Callable[[Any, E.Params, Any], tuple[C.Plan, jax.Array]]
     body: int  # oracle target body (object 0)
     kind: str  # "oracle" | "network"
+    key: str = ""  # everything that shapes the traced program (keys the exported-program cache)
 
 
 def oracle_perception(body: int) -> Perception:
@@ -33,10 +38,10 @@ def oracle_perception(body: int) -> Perception:
         return d.xpos[body], d.xmat[body]
 
     def plan(obs: tuple[jax.Array, jax.Array], params: E.Params, _: Any) -> tuple[C.Plan, jax.Array]:
-        p = C.oracle_plan(obs[0], obs[1], params.half[0])
+        p = C.oracle_plan(obs[0], obs[1], params.grasp[0])
         return p, p.xyz[:2]
 
-    return Perception(observe, plan, body, "oracle")
+    return Perception(observe, plan, body, "oracle", f"oracle body={body}")
 
 
 # jitted so its two call sites (descent, final phases) share one trace of mjx.step: halves
@@ -139,3 +144,74 @@ def replicate(tree: Any) -> Any:
     if tree is None or len(sh.mesh.devices.ravel()) == 1:
         return tree
     return jax.device_put(tree, NamedSharding(sh.mesh, PartitionSpec()))
+
+
+def _source_digest() -> str:
+    """Hash of every Python source of sim/ and hrg_jax/: any code change retires old programs."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted([*root.glob("sim/*.py"), *root.glob("hrg_jax/**/*.py")]):
+        h.update(f.relative_to(root).as_posix().encode() + f.read_bytes())
+    return h.hexdigest()
+
+
+def program_key(cfg: E.SimConfig, template: mujoco.MjModel, perception: Perception, open_loop: bool,
+                leaves: list[Any]) -> str:
+    """Digest of what the traced rollout depends on: config, the template model's structure and
+    values (MJX reads many as trace-time constants), perception, argument shapes, shardings,
+    library versions and our own source code."""
+    import jaxlib
+    from mujoco import mjx as _mjx  # noqa: F401  (version via mujoco)
+
+    buf = np.zeros(mujoco.mj_sizeModel(template), np.uint8)
+    mujoco.mj_saveModel(template, None, buf)
+    h = hashlib.sha256(buf.tobytes())
+    spec = [repr(cfg), perception.kind, perception.key, str(open_loop), jax.__version__, jaxlib.__version__,
+            mujoco.__version__, str(jax.local_devices()), _source_digest()]
+    spec += [f"{np.shape(x)}:{jnp.result_type(x)}:{getattr(x, 'sharding', None)}" for x in leaves]
+    h.update("\n".join(spec).encode())
+    return h.hexdigest()[:32]
+
+
+def compile_rollout(cfg: E.SimConfig, template: mujoco.MjModel, qadr: np.ndarray, perception: Perception,
+                    in_axes: Any, args: tuple, *, open_loop: bool = False,
+                    cache_dir: Path | None = None) -> tuple[Callable[..., dict[str, jax.Array]], dict[str, Any]]:
+    """make_rollout, traced and compiled for `args` = (batched_model, params, q_start, net_args).
+
+    Tracing the vmapped MJX episode takes 25-40 s on a 2-core CPU even when the persistent
+    compilation cache holds the compiled program. With cache_dir, the traced program is stored
+    as a jax.export artefact keyed by program_key, so a later run with the same key skips the
+    trace: it deserialises the StableHLO and compiles it (a persistent-cache hit). Returns
+    (fn(*args) -> outcome dict, timings {"trace_s", "compile_s", "export_cache"}).
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    t0 = time.perf_counter()
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / f"rollout_{program_key(cfg, template, perception, open_loop, leaves)}.jaxexport"
+    status = "off"
+    if path is not None and path.is_file():
+        exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        lowered = jax.jit(exported.call).lower(*leaves)
+        status = "hit"
+    else:
+        fn = make_rollout(cfg, qadr, perception, in_axes, open_loop=open_loop)
+        flat = jax.jit(lambda *xs: fn(*jax.tree_util.tree_unflatten(treedef, xs)))
+        if path is None:
+            lowered = flat.lower(*leaves)
+        else:
+            exported = jax.export.export(flat)(*leaves)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_bytes(exported.serialize())
+            tmp.replace(path)  # atomic: a killed run leaves no half-written artefact
+            lowered = jax.jit(exported.call).lower(*leaves)
+            status = "miss"
+    trace_s = time.perf_counter() - t0
+    compiled = lowered.compile()  # a persistent compilation-cache hit makes this a load
+    timings = {"trace_s": trace_s, "compile_s": time.perf_counter() - t0, "export_cache": status}
+
+    def run(*call_args: Any) -> dict[str, jax.Array]:
+        return compiled(*jax.tree_util.tree_leaves(call_args))
+
+    return run, timings

@@ -29,6 +29,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--checkpoint", help="exported model DIR (hrg_jax.models.load); closed/open modes")
     ap.add_argument("--num-envs", type=int, default=16)
     ap.add_argument("--objects", type=int, default=1)
+    ap.add_argument("--kinds", default="box",
+                    help="object kind of each slot, comma-separated and cycled over the slots "
+                         "(box, sphere, capsule_lying, capsule_standing, L, T)")
     ap.add_argument("--start-height", type=float, default=0.45, help="z_max of the TCP (m)")
     ap.add_argument("--mode", choices=("closed", "open", "oracle"), default="closed")
     ap.add_argument("--viewpoint", choices=("follow", "entropy"), default="follow")
@@ -38,6 +41,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--devices", type=int, default=0,
                     help="CPU: virtual devices to shard envs over (0: leave XLA's default)")
     ap.add_argument("--render", type=int, default=0, help="write a video of the first K rollouts")
+    ap.add_argument("--no-program-cache", action="store_true",
+                    help="always trace the rollout (default: reuse the exported program of an earlier run)")
     ap.add_argument("--out", default="results/sweep")
     return ap.parse_args(argv)
 
@@ -53,6 +58,11 @@ def _setup_jax(devices: int) -> None:
                                    + f" --xla_force_host_platform_device_count={devices}").strip()
 
 
+def program_cache_dir() -> Path:
+    """Where exported rollout programs live: $HRG_SIM_PROGRAMS, else beside the JAX cache."""
+    return Path(os.environ.get("HRG_SIM_PROGRAMS", Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).parent / "sim_programs"))
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one sweep; returns the summary (and writes summary.json, outcomes.csv)."""
     _setup_jax(args.devices)
@@ -66,9 +76,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from sim import env as E
     from sim import rollout as R
 
-    cfg = E.SimConfig(num_objects=args.objects, start_height=args.start_height)
+    try:
+        cfg = E.SimConfig(num_objects=args.objects, start_height=args.start_height,
+                          kinds=tuple(k.strip() for k in args.kinds.split(",") if k.strip()))
+    except ValueError as e:
+        raise SystemExit(f"--kinds {args.kinds!r}: {e}") from None
     mj = E.build_model(cfg)
-    bodies, geoms, qadr = E.object_ids(mj, cfg.num_objects)
+    idx = E.object_index(mj, cfg)
+    bodies, qadr = idx.bodies, idx.qadr
     ndev = len(jax.local_devices()) if args.physics == "mjx" else 1
     n_pad = -(-args.num_envs // ndev) * ndev  # pad the batch to a multiple of the devices
     params = E.params_from_scenes(args.seed, n_pad, cfg)
@@ -94,18 +109,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     open_loop = args.mode == "open"
     if args.physics == "mjx":
         m = mjx.put_model(mj)
-        mb, in_axes = E.batch_model(m, params, bodies, geoms)
+        mb, in_axes = E.batch_model(m, params, idx)
         mb, params = R.shard_envs(mb, in_axes, params)
         net, q0 = R.replicate(net), R.replicate(jnp.asarray(q0))
-        fn = R.make_rollout(cfg, qadr, perception, in_axes, open_loop=open_loop)
+        args_ = (mb, params, jnp.asarray(q0), net)
+        cache_dir = None if args.no_program_cache else program_cache_dir()
+        compiled, timing = R.compile_rollout(cfg, mj, qadr, perception, in_axes, args_, open_loop=open_loop,
+                                             cache_dir=cache_dir)
+        compile_s, trace_s, export_cache = timing["compile_s"], timing["trace_s"], timing["export_cache"]
+        print(f"trace {timing['trace_s']:.1f} s, trace + compile {compile_s:.1f} s "
+              f"(exported-program cache: {timing['export_cache']})", flush=True)
         t0 = time.perf_counter()
-        lowered = fn.lower(mb, params, jnp.asarray(q0), net)
-        trace_s = time.perf_counter() - t0
-        compiled = lowered.compile()  # a persistent-cache hit makes this a load
-        compile_s = time.perf_counter() - t0
-        print(f"trace {trace_s:.1f} s, trace + compile {compile_s:.1f} s", flush=True)
-        t0 = time.perf_counter()
-        out = jax.device_get(compiled(mb, params, jnp.asarray(q0), net))
+        out = jax.device_get(compiled(*args_))
         run_s = time.perf_counter() - t0
     else:
         from sim import native
@@ -113,6 +128,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         t0 = time.perf_counter()  # the native path's jits compile on its first control step
         out = native.run_native(cfg, mj, params, q0, perception, net, intr=intr, open_loop=open_loop)
         run_s, compile_s = time.perf_counter() - t0, float("nan")
+        trace_s, export_cache = float("nan"), "n/a"
     out = {k: np.asarray(v)[: args.num_envs] for k, v in out.items()}
     n = args.num_envs
     wins = int(out["success"].sum())
@@ -120,9 +136,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     summary = {
         "num_envs": n, "success_rate": wins / n, "ci95": [lo, hi], "successes": wins,
         "failed_nan": int(out["failed"].sum()), "grasps_per_s": n / run_s, "run_s": run_s,
-        "compile_s": compile_s, "physics_steps_per_s": n * cfg.episode_steps * cfg.substeps / run_s,
+        "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
+        "physics_steps_per_s": n * cfg.episode_steps * cfg.substeps / run_s,
         "mode": args.mode, "viewpoint": args.viewpoint, "physics": args.physics, "seed": args.seed,
-        "objects": args.objects, "start_height": args.start_height, "resolution": args.resolution,
+        "objects": args.objects, "kinds": list(cfg.kinds), "start_height": args.start_height, "resolution": args.resolution,
         "episode_physics_steps": cfg.episode_steps * cfg.substeps, "devices": ndev,
         "checkpoint": args.checkpoint, "model": spec,
     }

@@ -17,12 +17,13 @@ from sim import rollout as R
 SIZE = 32
 
 
-def _scene(num_objects: int = 2) -> tuple[mujoco.MjModel, mujoco.MjData, E.SimConfig]:
-    cfg = E.SimConfig(num_objects=num_objects)
-    m = E.build_model(cfg)
+def _scene(num_objects: int = 4) -> tuple[mujoco.MjModel, mujoco.MjData, E.SimConfig]:
+    # a box, a lying capsule, a sphere...: every primitive mjx.ray must see like mj_multiRay
+    cfg = E.SimConfig(num_objects=num_objects, kinds=("box", "capsule_lying", "sphere", "T"))
+    m = E.build_model(cfg, E.env_scenes(3, 1, cfg)[0])
     d = mujoco.MjData(m)
-    _, _, qadr = E.object_ids(m, num_objects)
-    params = E.sample_params(jax.random.key(3), cfg)
+    params = jax.tree_util.tree_map(lambda x: x[0], E.params_from_scenes(3, 1, cfg))
+    qadr = E.object_index(m, cfg).qadr
     d.qpos[:] = np.asarray(E.initial_qpos(m.nq, jnp.asarray(C.start_pose(0.3)), params, qadr))
     mujoco.mj_forward(m, d)
     return m, d, cfg
@@ -69,15 +70,15 @@ def test_closed_loop_with_untrained_model_runs() -> None:
     cfg = E.SimConfig(views=2, steps_per_view=2, descend_steps=3, close_steps=2, lift_steps=2,
                       hold_steps=2)
     mj = E.build_model(cfg)
-    bodies, geoms, qadr = E.object_ids(mj, 1)
+    idx = E.object_index(mj, cfg)
     m = mjx.put_model(mj)
     module = models.get("hrgnet_tiny", input_channels=1)
     variables = module.init(jax.random.key(0), jnp.zeros((1, SIZE, SIZE, 1)), train=False)
-    params = jax.vmap(lambda k: E.sample_params(k, cfg))(jax.random.split(jax.random.key(0), 2))
-    mb, in_axes = E.batch_model(m, params, bodies, geoms)
+    params = E.params_from_scenes(0, 2, cfg)
+    mb, in_axes = E.batch_model(m, params, idx)
     intr = cam.intrinsics(SIZE)
-    perception = cam.network_perception(module, intr, mj.camera(cam.CAMERA).id, int(bodies[0]))
-    fn = R.make_rollout(cfg, qadr, perception, in_axes)
+    perception = cam.network_perception(module, intr, mj.camera(cam.CAMERA).id, int(idx.bodies[0]))
+    fn = R.make_rollout(cfg, idx.qadr, perception, in_axes)
     out = jax.device_get(fn(mb, params, jnp.asarray(C.start_pose(cfg.start_height)), variables))
     assert out["success"].shape == (2,) and not out["failed"].any()
     assert np.all(np.isfinite(out["grasp_xyz"])) and out["view_xyz"].shape == (2, 2, 3)

@@ -41,7 +41,7 @@ def test_native_network_closed_and_open_loop_run() -> None:
     cfg = E.SimConfig(views=2, steps_per_view=2, descend_steps=2, close_steps=2, lift_steps=2,
                       hold_steps=2)
     mj = E.build_model(cfg)
-    bodies, _, _ = E.object_ids(mj, 1)
+    bodies = E.object_index(mj, cfg).bodies
     intr = cam.intrinsics(32)
     module = models.get("hrgnet_tiny", input_channels=1)
     net = module.init(jax.random.key(0), jnp.zeros((1, 32, 32, 1)), train=False)
