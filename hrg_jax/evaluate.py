@@ -22,7 +22,7 @@ from hrg_jax import models
 from hrg_jax.config import TrainConfig, load_config
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
-from hrg_jax.train import EVAL_KEYS, MAPS, Placement, _pad
+from hrg_jax.train import MAPS, Placement, eval_batches
 
 
 def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, Any], Any, dict[str, Any], TrainConfig | None]:
@@ -89,10 +89,7 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
     top1, topn, n = 0, 0, 0
     examples: list[dict[str, np.ndarray]] = []
-    for batch in loader:
-        count = len(batch["image"])
-        padded = {k: _pad(np.asarray(batch[k]), batch_size) for k in EVAL_KEYS}
-        dev = placement.put_batch(padded, EVAL_KEYS)
+    for batch, count, dev in eval_batches(loader, placement, batch_size):
         out, dec = predict(variables, dev["image"])
         c1, cn = correct(dec.rects, dec.valid, dev["grasps"], dev["grasps_valid"])
         c1, cn = np.asarray(c1)[:count], np.asarray(cn)[:count]
@@ -104,8 +101,6 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
                              "grasps_valid": np.asarray(batch["grasps_valid"][i]),
                              "pred": np.asarray(dec.rects[i]), "pred_valid": np.asarray(dec.valid[i]),
                              "correct": bool(c1[i]), **{k: np.asarray(out[k][i]) for k in MAPS}})
-    if n == 0:
-        raise ValueError("the evaluation split is empty")
     return {"accuracy": top1 / n, "accuracy_topn": topn / n, "n_images": n, "examples": examples}
 
 

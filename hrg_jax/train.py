@@ -13,7 +13,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -189,21 +189,30 @@ class _Interrupt:
             signal.signal(sig, old)
 
 
+def eval_batches(loader: Iterable[Mapping[str, np.ndarray]], placement: Placement,
+                 batch_size: int) -> Iterator[tuple[Mapping[str, np.ndarray], int, dict[str, jax.Array]]]:
+    """(host batch, real count, device batch padded to batch_size) for each batch of an
+    evaluation loader: fixed shapes, so the last short batch does not recompile."""
+    seen = False
+    for batch in loader:
+        seen = True
+        count = len(batch["image"])
+        padded = {k: _pad(np.asarray(batch[k]), batch_size) for k in EVAL_KEYS}
+        yield batch, count, placement.put_batch(padded, EVAL_KEYS)
+    if not seen:
+        raise ValueError("the evaluation split is empty")
+
+
 def evaluate_loader(eval_step: Callable, variables: Any, loader: Iterable[Mapping[str, np.ndarray]],
                     placement: Placement, batch_size: int) -> dict[str, float]:
     """Top-1 / top-n accuracy and loss over an unaugmented loader (last batch padded, masked)."""
     top1, topn, losses, n = 0, 0, 0.0, 0
-    for batch in loader:
-        count = len(batch["image"])
-        padded = {k: _pad(np.asarray(batch[k]), batch_size) for k in EVAL_KEYS}
-        out = eval_step(variables, placement.put_batch(padded, EVAL_KEYS))
-        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:count], out)
+    for _, count, dev in eval_batches(loader, placement, batch_size):
+        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:count], eval_step(variables, dev))
         top1 += int(out["top1"].sum())
         topn += int(out["topn"].sum())
         losses += float(out["loss"].sum())
         n += count
-    if n == 0:
-        raise ValueError("evaluation split is empty")
     return {"accuracy": top1 / n, "accuracy_topn": topn / n, "loss": losses / n, "n_images": n}
 
 

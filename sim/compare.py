@@ -24,10 +24,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--modes", nargs="+", default=["closed", "open"], choices=("closed", "open", "oracle"))
     ap.add_argument("--heights", nargs="+", type=float, default=[0.3, 0.55], help="near and far z_max (m)")
     ap.add_argument("--objects", nargs="+", type=int, default=[1, 3])
+    ap.add_argument("--kinds", default="box", help="object kinds per slot, as sim.sweep --kinds")
     ap.add_argument("--num-envs", type=int, default=400)
     ap.add_argument("--resolution", type=int, default=96)
     ap.add_argument("--physics", choices=("mjx", "native"), default="mjx")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--devices", type=int, default=2,
+                    help="CPU: virtual devices to shard each MJX batch over (as sim.sweep --devices)")
     ap.add_argument("--out", type=Path, default=Path("results/compare"))
     return ap.parse_args(argv)
 
@@ -53,9 +56,16 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         if not (out / "summary.json").is_file():
             sweep.run(sweep.parse_args([
                 "--checkpoint", cell["checkpoint"], "--mode", cell["mode"], "--start-height", str(cell["start_height"]),
-                "--objects", str(cell["objects"]), "--num-envs", str(args.num_envs), "--resolution",
-                str(args.resolution), "--physics", args.physics, "--seed", str(args.seed), "--out", str(out)]))
+                "--objects", str(cell["objects"]), "--kinds", args.kinds, "--num-envs", str(args.num_envs), "--resolution",
+                str(args.resolution), "--physics", args.physics, "--seed", str(args.seed), "--devices", str(args.devices),
+                "--out", str(out)]))
         s = json.loads((out / "summary.json").read_text())
+        want = {"num_envs": args.num_envs, "seed": args.seed, "resolution": args.resolution,
+                "physics": args.physics, "kinds": [k.strip() for k in args.kinds.split(",") if k.strip()]}
+        stale = {k: (s.get(k), v) for k, v in want.items() if s.get(k) != v}
+        if stale:
+            raise SystemExit(f"{out / 'summary.json'} was made with other settings (found, wanted): {stale}; "
+                             "use another --out")
         rows.append({**cell, "success_rate": s["success_rate"], "ci95": s["ci95"], "num_envs": s["num_envs"],
                      "grasps_per_s": s["grasps_per_s"]})
     report(rows, args)
@@ -75,7 +85,7 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
                      f"{r['num_envs']} |")
     (args.out / "results.md").write_text(
         "# Closed-loop grasping comparison\n\n" + "\n".join(lines) +
-        f"\n\nSeed {args.seed} (the same scenes in every cell), {args.physics} physics, "
+        f"\n\nSeed {args.seed} (the same scenes in every cell), objects {args.kinds}, {args.physics} physics, "
         f"{args.resolution} px eye-in-hand depth.\n")
     import matplotlib
 

@@ -19,7 +19,8 @@ def test_compare_grid_report_and_resume(tmp_path: Path, monkeypatch: pytest.Monk
         out = Path(args.out)
         out.mkdir(parents=True)
         summary = {"num_envs": args.num_envs, "success_rate": wins / args.num_envs, "ci95": [lo, hi],
-                   "grasps_per_s": 5.0, "seed": args.seed}
+                   "grasps_per_s": 5.0, "seed": args.seed, "resolution": args.resolution,
+                   "physics": args.physics, "kinds": args.kinds.split(",")}
         (out / "summary.json").write_text(json.dumps(summary))
         return summary
 
@@ -37,5 +38,7 @@ def test_compare_grid_report_and_resume(tmp_path: Path, monkeypatch: pytest.Monk
     calls.clear()
     again = compare.run(compare.parse_args(argv))  # finished cells are not rerun
     assert calls == [] and [r["success_rate"] for r in again] == [r["success_rate"] for r in rows]
+    with pytest.raises(SystemExit, match="other settings"):  # a finished cell of another grid
+        compare.run(compare.parse_args(argv + ["--kinds", "sphere"]))
     with pytest.raises(SystemExit, match="NAME=DIR"):
         compare.cells(compare.parse_args(["--checkpoint", "nodir"]))

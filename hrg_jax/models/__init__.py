@@ -16,6 +16,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from hrg_jax.data.preprocess import INPUT_MODES
 from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (REFERENCE §1), recorded in model.json
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register
@@ -23,8 +24,9 @@ from hrg_jax.models.registry import abstract_variables, count, get, names, param
 __all__ = ["get", "names", "param_count", "register", "save", "load", "load_variables", "Predictor",
            "INPUT_CHANNELS", "WIDTH_SCALE"]
 
-# Input modes and their channel counts (channel order depth, R, G, B for rgbd).
-INPUT_CHANNELS = {"d": 1, "rgb": 3, "rgbd": 4}
+# Input modes and their channel counts (channel order depth, R, G, B for rgbd): the data
+# pipeline's table, so a model and its inputs cannot disagree.
+INPUT_CHANNELS = INPUT_MODES
 
 
 def save(
