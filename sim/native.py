@@ -34,8 +34,11 @@ def env_models(mj: mujoco.MjModel, params: E.Params, idx: E.ObjectIndex) -> list
     """One MjModel per env with its object rows written in (as env.apply_params does on MJX).
 
     The template's compile-time shortcuts for the objects (same-frame and simple-body flags)
-    are switched off, as they depend on the sizes each env overwrites."""
+    are switched off, as they depend on the sizes each env overwrites; so is the midphase,
+    whose per-body bounding-volume trees hold the template's part boxes: with them, pads
+    missed contacts with an L or T larger than its placeholder (native oracle T 20/32 -> 32/32)."""
     template = copy.deepcopy(mj)
+    template.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     template.body_sameframe[idx.bodies] = 0
     template.geom_sameframe[idx.geoms] = 0
     template.body_simple[idx.bodies] = 0

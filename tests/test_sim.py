@@ -101,6 +101,35 @@ def test_written_template_equals_compiled_scene(kind: str) -> None:
         np.testing.assert_allclose(d_w.qfrc_bias, d_ref.qfrc_bias, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.parametrize("kind", ["L", "T"])
+def test_written_models_find_the_same_contacts(kind: str) -> None:
+    """Two-part objects: the written native models find the contacts MuJoCo's own compile of
+    the scene finds, with object 1 moved over a grid of offsets around object 0."""
+    from sim import native
+
+    cfg = E.SimConfig(num_objects=2, kinds=(kind,))
+    mj = E.build_model(cfg)
+    idx = E.object_index(mj, cfg)
+    params = E.params_from_scenes(3, 4, cfg)
+    written = native.env_models(mj, params, idx)
+    a0, a1 = idx.qadr
+    for i, objs in enumerate(E.env_scenes(3, 4, cfg)):
+        ref = E.build_model(cfg, objs)
+        p = jax.tree_util.tree_map(lambda x: x[i], params)
+        q0 = np.array(E.initial_qpos(mj.nq, C.start_pose(0.3), p, idx.qadr))
+        for dx in np.linspace(-0.06, 0.06, 9):
+            for dy in np.linspace(-0.06, 0.06, 9):
+                q = q0.copy()
+                q[a1:a1 + 3] = q[a0:a0 + 3] + [dx, dy, 0.0]
+                ncon = []
+                for m in (ref, written[i]):
+                    d = mujoco.MjData(m)
+                    d.qpos[:] = q
+                    mujoco.mj_forward(m, d)
+                    ncon.append(d.ncon)
+                assert ncon[0] == ncon[1], (i, dx, dy, ncon)
+
+
 def test_scene_kinds_rejected_clearly() -> None:
     """Mesh kinds (prism, wedge) are refused with the list of simulated kinds."""
     with pytest.raises(ValueError, match="prism.*not simulated"):
