@@ -29,6 +29,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--resolution", type=int, default=96)
     ap.add_argument("--physics", choices=("mjx", "native"), default="mjx")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--chunk", type=int, default=64, help="MJX envs per compiled batch (as sim.sweep --chunk)")
     ap.add_argument("--devices", type=int, default=2,
                     help="CPU: virtual devices to shard each MJX batch over (as sim.sweep --devices)")
     ap.add_argument("--out", type=Path, default=Path("results/compare"))
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
                 "--checkpoint", cell["checkpoint"], "--mode", cell["mode"], "--start-height", str(cell["start_height"]),
                 "--objects", str(cell["objects"]), "--kinds", args.kinds, "--num-envs", str(args.num_envs), "--resolution",
                 str(args.resolution), "--physics", args.physics, "--seed", str(args.seed), "--devices", str(args.devices),
-                "--out", str(out)]))
+                "--chunk", str(args.chunk), "--out", str(out)]))
         s = json.loads((out / "summary.json").read_text())
         want = {"num_envs": args.num_envs, "seed": args.seed, "resolution": args.resolution,
                 "physics": args.physics, "kinds": [k.strip() for k in args.kinds.split(",") if k.strip()]}

@@ -41,6 +41,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--devices", type=int, default=0,
                     help="CPU: virtual devices to shard envs over (0: leave XLA's default)")
     ap.add_argument("--render", type=int, default=0, help="write a video of the first K rollouts")
+    ap.add_argument("--chunk", type=int, default=64,
+                    help="MJX: envs per compiled batch; larger sweeps run chunk after chunk")
     ap.add_argument("--no-program-cache", action="store_true",
                     help="always trace the rollout (default: reuse the exported program of an earlier run)")
     ap.add_argument("--out", default="results/sweep")
@@ -81,11 +83,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                           kinds=tuple(k.strip() for k in args.kinds.split(",") if k.strip()))
     except ValueError as e:
         raise SystemExit(f"--kinds {args.kinds!r}: {e}") from None
+    if args.physics == "mjx" and any(k.startswith("capsule") for k in cfg.kinds):
+        print("warning: MJX's capsule-box collider lets capsules slip out of the pads that native "
+              "MuJoCo holds (oracle, 64 envs: lying 47/64 vs 64/64, standing 3/64 vs 64/64); "
+              "prefer --physics native for capsule kinds", file=sys.stderr, flush=True)
     mj = E.build_model(cfg)
     idx = E.object_index(mj, cfg)
     bodies, qadr = idx.bodies, idx.qadr
     ndev = len(jax.local_devices()) if args.physics == "mjx" else 1
-    n_pad = -(-args.num_envs // ndev) * ndev  # pad the batch to a multiple of the devices
+    # MJX runs the envs in chunks of one compiled batch size (memory: 400 envs at 96 px in one
+    # batch were killed for memory on 24 GiB); the last chunk is filled with further seeded
+    # scenes whose outcomes are dropped. Env i's scene depends on (seed, i) only.
+    chunk = args.num_envs if args.physics == "native" else min(args.chunk, args.num_envs)
+    chunk = -(-chunk // ndev) * ndev  # a multiple of the devices
+    n_pad = -(-args.num_envs // chunk) * chunk
     params = E.params_from_scenes(args.seed, n_pad, cfg)
     q0 = C.start_pose(cfg.start_height)
     intr = cam.intrinsics(args.resolution)
@@ -109,18 +120,26 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     open_loop = args.mode == "open"
     if args.physics == "mjx":
         m = mjx.put_model(mj)
-        mb, in_axes = E.batch_model(m, params, idx)
-        mb, params = R.shard_envs(mb, in_axes, params)
-        net, q0 = R.replicate(net), R.replicate(jnp.asarray(q0))
-        args_ = (mb, params, jnp.asarray(q0), net)
+        net, q0_dev = R.replicate(net), R.replicate(jnp.asarray(q0))
+
+        def chunk_args(start: int) -> tuple:
+            sub = jax.tree_util.tree_map(lambda x: x[start:start + chunk], params)
+            mb, in_axes = E.batch_model(m, sub, idx)
+            mb, sub = R.shard_envs(mb, in_axes, sub)
+            return (mb, sub, q0_dev, net), in_axes
+
+        first, in_axes = chunk_args(0)
         cache_dir = None if args.no_program_cache else program_cache_dir()
-        compiled, timing = R.compile_rollout(cfg, mj, qadr, perception, in_axes, args_, open_loop=open_loop,
+        compiled, timing = R.compile_rollout(cfg, mj, qadr, perception, in_axes, first, open_loop=open_loop,
                                              cache_dir=cache_dir)
         compile_s, trace_s, export_cache = timing["compile_s"], timing["trace_s"], timing["export_cache"]
         print(f"trace {timing['trace_s']:.1f} s, trace + compile {compile_s:.1f} s "
-              f"(exported-program cache: {timing['export_cache']})", flush=True)
+              f"(exported-program cache: {timing['export_cache']}); {n_pad // chunk} chunk(s) of {chunk} envs",
+              flush=True)
         t0 = time.perf_counter()
-        out = jax.device_get(compiled(*args_))
+        parts = [jax.device_get(compiled(*(first if start == 0 else chunk_args(start)[0])))
+                 for start in range(0, n_pad, chunk)]
+        out = {k: np.concatenate([np.asarray(p_[k]) for p_ in parts]) for k in parts[0]}
         run_s = time.perf_counter() - t0
     else:
         from sim import native
@@ -140,7 +159,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "physics_steps_per_s": n * cfg.episode_steps * cfg.substeps / run_s,
         "mode": args.mode, "viewpoint": args.viewpoint, "physics": args.physics, "seed": args.seed,
         "objects": args.objects, "kinds": list(cfg.kinds), "start_height": args.start_height, "resolution": args.resolution,
-        "episode_physics_steps": cfg.episode_steps * cfg.substeps, "devices": ndev,
+        "episode_physics_steps": cfg.episode_steps * cfg.substeps, "devices": ndev, "chunk": chunk,
         "checkpoint": args.checkpoint, "model": spec,
     }
     write(Path(args.out), summary, out)
