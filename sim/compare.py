@@ -10,10 +10,13 @@ a 95% interval of at most ±4.9 points at any success rate.
 from __future__ import annotations
 
 import argparse
+import csv
 import itertools
 import json
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -32,6 +35,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--chunk", type=int, default=64, help="MJX envs per compiled batch (as sim.sweep --chunk)")
     ap.add_argument("--devices", type=int, default=2,
                     help="CPU: virtual devices to shard each MJX batch over (as sim.sweep --devices)")
+    ap.add_argument("--against", type=Path, default=None, metavar="DIR",
+                    help="another compare OUT (e.g. --physics native): report env-by-env agreement per cell")
     ap.add_argument("--out", type=Path, default=Path("results/compare"))
     return ap.parse_args(argv)
 
@@ -46,14 +51,34 @@ def cells(args: argparse.Namespace) -> list[dict[str, Any]]:
             for (name, ckpt), mode, h, k in itertools.product(models, args.modes, args.heights, args.objects)]
 
 
+def cell_name(cell: dict[str, Any]) -> str:
+    """Folder name of a cell under OUT/cells."""
+    return f"{cell['model']}_{cell['mode']}_z{cell['start_height']:g}_k{cell['objects']}"
+
+
+def outcomes(cell_dir: Path) -> np.ndarray:
+    """Per-env success (0/1) of a finished cell, in env order."""
+    with open(cell_dir / "outcomes.csv", newline="") as f:
+        return np.array([int(r["success"]) for r in csv.DictReader(f)])
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, z: float = 1.96) -> tuple[float, float, float]:
+    """Mean of a - b over the same envs and its 95% interval (normal approximation of the
+    paired differences: the same seeded scenes in both cells)."""
+    if len(a) != len(b) or len(a) == 0:
+        raise ValueError(f"paired cells need the same envs, got {len(a)} and {len(b)}")
+    d = a.astype(float) - b.astype(float)
+    half = z * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("inf")
+    return float(d.mean()), float(d.mean() - half), float(d.mean() + half)
+
+
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     """Run every cell not finished yet (each writes OUT/cells/NAME/summary.json); then the report."""
     from sim import sweep
 
     rows = []
     for cell in cells(args):
-        name = f"{cell['model']}_{cell['mode']}_z{cell['start_height']:g}_k{cell['objects']}"
-        out = args.out / "cells" / name
+        out = args.out / "cells" / cell_name(cell)
         if not (out / "summary.json").is_file():
             sweep.run(sweep.parse_args([
                 "--checkpoint", cell["checkpoint"], "--mode", cell["mode"], "--start-height", str(cell["start_height"]),
@@ -67,8 +92,14 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         if stale:
             raise SystemExit(f"{out / 'summary.json'} was made with other settings (found, wanted): {stale}; "
                              "use another --out")
-        rows.append({**cell, "success_rate": s["success_rate"], "ci95": s["ci95"], "num_envs": s["num_envs"],
-                     "grasps_per_s": s["grasps_per_s"]})
+        row = {**cell, "success_rate": s["success_rate"], "ci95": s["ci95"], "num_envs": s["num_envs"],
+               "grasps_per_s": s["grasps_per_s"]}
+        other = None if args.against is None else args.against / "cells" / cell_name(cell)
+        if other is not None and (other / "outcomes.csv").is_file():
+            a, b = outcomes(out), outcomes(other)
+            row["against_success_rate"] = float(b.mean())
+            row["agreement"] = float(np.mean(a == b)) if len(a) == len(b) else None
+        rows.append(row)
     report(rows, args)
     return rows
 
@@ -77,17 +108,24 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
     """results.md, results.json and compare.png."""
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
-    lines = ["| model | mode | start height (m) | objects | success | 95% interval | ± | envs |",
-             "|---|---|---:|---:|---:|---|---:|---:|"]
+    against = any("agreement" in r for r in rows)
+    extra = (f" {args.against} | same outcome |", "---:|---:|") if against else ("", "")
+    lines = ["| model | mode | start height (m) | objects | success | 95% interval | ± | envs |" + extra[0],
+             "|---|---|---:|---:|---:|---|---:|---:|" + extra[1]]
     for r in rows:
         lo, hi = r["ci95"]
-        lines.append(f"| {r['model']} | {r['mode']} | {r['start_height']:g} | {r['objects']} | "
-                     f"{100 * r['success_rate']:.1f}% | {100 * lo:.1f}-{100 * hi:.1f}% | {50 * (hi - lo):.1f} | "
-                     f"{r['num_envs']} |")
-    (args.out / "results.md").write_text(
-        "# Closed-loop grasping comparison\n\n" + "\n".join(lines) +
-        f"\n\nSeed {args.seed} (the same scenes in every cell), objects {args.kinds}, {args.physics} physics, "
-        f"{args.resolution} px eye-in-hand depth.\n")
+        line = (f"| {r['model']} | {r['mode']} | {r['start_height']:g} | {r['objects']} | "
+                f"{100 * r['success_rate']:.1f}% | {100 * lo:.1f}-{100 * hi:.1f}% | {50 * (hi - lo):.1f} | "
+                f"{r['num_envs']} |")
+        if against:
+            agree = r.get("agreement")
+            line += (f" {100 * r['against_success_rate']:.1f}% | {'-' if agree is None else f'{100 * agree:.1f}%'} |"
+                     if "against_success_rate" in r else " - | - |")
+        lines.append(line)
+    text = ("# Closed-loop grasping comparison\n\n" + "\n".join(lines) +
+            f"\n\nSeed {args.seed} (the same scenes in every cell), objects {args.kinds}, {args.physics} physics, "
+            f"{args.resolution} px eye-in-hand depth.\n" + paired_tables(rows, args))
+    (args.out / "results.md").write_text(text)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,6 +144,31 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
     fig.tight_layout()
     fig.savefig(args.out / "compare.png", dpi=100)
     plt.close(fig)
+
+
+def paired_tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """Closed minus open loop per model, and each model minus the first, on the same envs."""
+    by_key = {(r["model"], r["mode"], r["start_height"], r["objects"]): r for r in rows}
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    out = []
+
+    def diff_line(label: str, a: dict[str, Any], b: dict[str, Any]) -> str:
+        d, lo, hi = paired_difference(outcomes(args.out / "cells" / cell_name(a)),
+                                      outcomes(args.out / "cells" / cell_name(b)))
+        return f"| {label} | {a['start_height']:g} | {a['objects']} | {100 * d:+.1f} | {100 * lo:+.1f} to {100 * hi:+.1f} |"
+
+    head = ["", "| {} | start height (m) | objects | difference (points) | 95% interval |", "|---|---:|---:|---:|---|"]
+    lines = [diff_line(f"{m}: closed - open", r, by_key[(m, "open", r["start_height"], r["objects"])])
+             for m in models for r in rows
+             if r["model"] == m and r["mode"] == "closed" and (m, "open", r["start_height"], r["objects"]) in by_key]
+    if lines:
+        out += ["\n## Closed minus open loop (paired: the same scenes)"] + [head[0], head[1].format("model"), head[2]] + lines
+    lines = [diff_line(f"{m} - {models[0]} ({r['mode']})", r, by_key[(models[0], r["mode"], r["start_height"], r["objects"])])
+             for m in models[1:] for r in rows
+             if r["model"] == m and (models[0], r["mode"], r["start_height"], r["objects"]) in by_key]
+    if lines:
+        out += [f"\n## Each model minus {models[0]} (paired)"] + [head[0], head[1].format("comparison"), head[2]] + lines
+    return "\n".join(out) + ("\n" if out else "")
 
 
 def main(argv: list[str] | None = None) -> None:
