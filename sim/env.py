@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -11,7 +12,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from sim import robot
+from sim import controller, robot
 
 
 # Object kinds the simulator builds: those of hrg_jax.scenes made of primitive parts. The
@@ -43,7 +44,10 @@ class SimConfig:
     start_height: float = 0.45  # z_max: TCP height above the table at the start (paper §III-C)
     substeps: int = 8  # physics steps per control step (40 ms control period)
     views: int = 6  # viewpoints during the descent (network called at each, paper §III-C)
-    steps_per_view: int = 5  # control steps between viewpoints
+    # control steps between viewpoints; 0: enough for the descent from start_height to reach
+    # the pre-grasp height of the lowest object at approach_speed (at least 5). A fixed count
+    # left far starts (0.55 m) hanging above the objects when the final phases began.
+    steps_per_view: int = 0
     descend_steps: int = 20  # final descent from the last viewpoint to the grasp height
     close_steps: int = 10
     lift_steps: int = 20
@@ -68,6 +72,10 @@ class SimConfig:
         bad = [k for k in self.kinds if k not in SIM_KINDS]
         if not self.kinds or bad:
             raise ValueError(f"SimConfig.kinds: {bad or 'empty'} not simulated; choose from {SIM_KINDS}")
+        if self.steps_per_view <= 0:
+            lowest = controller.MIN_TCP_Z + self.pregrasp_offset  # the lowest pre-grasp height
+            steps = math.ceil((self.start_height - lowest) / (self.approach_speed * self.control_dt))
+            object.__setattr__(self, "steps_per_view", max(5, math.ceil(steps / self.views)))
 
     def slot_kind(self, k: int) -> str:
         """Object kind of slot k (the same in every env)."""
