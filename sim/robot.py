@@ -162,9 +162,13 @@ def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_p
         f'<custom><numeric name="max_contact_points" data="{max_contact_points}"/></custom>'
         if max_contact_points > 0 else ""
     )
+    # Solver: 10 iterations and 10 line-search steps, not the 5/8 of REFERENCE §8's pick task.
+    # With 5/8, MJX let network grasps of boxes slip during the lift that native MuJoCo held
+    # with the same plan (open loop, 3 boxes, 400 envs: 74.8% vs 97.0%); 10/10: 63/64 vs 63/64
+    # on the first 64 envs, for ~20% more MJX time.
     return f"""<mujoco model="panda_grasp">
 <compiler angle="radian" autolimits="true"/>
-<option timestep="0.005" integrator="implicitfast" iterations="5" ls_iterations="8"
+<option timestep="0.005" integrator="implicitfast" iterations="10" ls_iterations="10"
  cone="pyramidal" impratio="10"><flag eulerdamp="disable"/></option>
 {numeric}
 <visual><global offwidth="640" offheight="480"/></visual>
