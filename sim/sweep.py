@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise SystemExit(f"--kinds {args.kinds!r}: {e}") from None
     if args.physics == "mjx" and any(k.startswith("capsule") for k in cfg.kinds):
         print("warning: MJX's capsule-box collider lets capsules slip out of the pads that native "
-              "MuJoCo holds (oracle, 64 envs: lying 47/64 vs 64/64, standing 3/64 vs 64/64); "
+              "MuJoCo holds (oracle, 64 envs: lying 43/64 vs 64/64, standing 20/64 vs 64/64); "
               "prefer --physics native for capsule kinds", file=sys.stderr, flush=True)
     mj = E.build_model(cfg)
     idx = E.object_index(mj, cfg)
