@@ -67,12 +67,11 @@ def main() -> None:
         params = E.params_from_scenes(args.seed, n_pad, cfg)
         mb, in_axes = E.batch_model(m, params, idx)
         mb, params_s = R.shard_envs(mb, in_axes, params)
-        fn = R.make_rollout(cfg, qadr, perception, in_axes)
+        run_args = (mb, params_s, R.replicate(jnp.asarray(q0)), R.replicate(net))
+        compiled, timing = R.compile_rollout(cfg, mj, qadr, perception, in_axes, run_args)  # always traces
+        compile_s = timing["compile_s"]
         t0 = time.perf_counter()
-        compiled = fn.lower(mb, params_s, R.replicate(jnp.asarray(q0)), R.replicate(net)).compile()
-        compile_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(compiled(mb, params_s, R.replicate(jnp.asarray(q0)), R.replicate(net)))
+        out = jax.block_until_ready(compiled(*run_args))
         mjx_s = time.perf_counter() - t0
         sub = jax.tree_util.tree_map(lambda x: x[:n], params)
         native.run_native(cfg, mj, sub, q0, perception, net, intr=intr)  # warm its jits

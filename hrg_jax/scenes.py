@@ -163,6 +163,11 @@ def _footprint_radius(parts: tuple[Part, ...]) -> float:
     return float(max(radii))
 
 
+def is_clear(xy, radius: float, others, min_gap: float) -> bool:
+    """Whether a footprint circle (centre xy, radius) keeps min_gap from every object in others."""
+    return all(np.hypot(*(np.asarray(xy) - o.pos[:2])) > radius + o.radius + min_gap for o in others)
+
+
 def sample_scene(rng: np.random.Generator, config: SceneConfig = SceneConfig()) -> Scene:
     """Random scene of min..max objects resting on the table, bounding circles disjoint."""
     c = config
@@ -178,7 +183,7 @@ def sample_scene(rng: np.random.Generator, config: SceneConfig = SceneConfig()) 
         friction = float(rng.uniform(*c.friction))
         for _try in range(60):  # rejection sampling of a free spot
             xy = rng.uniform(-c.workspace_half, c.workspace_half, 2)
-            if all(np.hypot(*(xy - o.pos[:2])) > radius + o.radius + c.min_gap for o in objects):
+            if is_clear(xy, radius, objects, c.min_gap):
                 objects.append(ObjectSpec(kind, tuple(float(s) for s in size),
                                           (float(xy[0]), float(xy[1]), TABLE_TOP_Z), yaw, rgba,
                                           friction, parts, float(height), radius))

@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
                 "--chunk", str(args.chunk), "--out", str(out)]))
         s = json.loads((out / "summary.json").read_text())
         want = {"num_envs": args.num_envs, "seed": args.seed, "resolution": args.resolution,
-                "physics": args.physics, "kinds": [k.strip() for k in args.kinds.split(",") if k.strip()]}
+                "physics": args.physics, "kinds": list(sweep.parse_kinds(args.kinds))}
         stale = {k: (s.get(k), v) for k, v in want.items() if s.get(k) != v}
         if stale:
             raise SystemExit(f"{out / 'summary.json'} was made with other settings (found, wanted): {stale}; "
@@ -158,14 +158,14 @@ def paired_tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
         return f"| {label} | {a['start_height']:g} | {a['objects']} | {100 * d:+.1f} | {100 * lo:+.1f} to {100 * hi:+.1f} |"
 
     head = ["", "| {} | start height (m) | objects | difference (points) | 95% interval |", "|---|---:|---:|---:|---|"]
-    lines = [diff_line(f"{m}: closed - open", r, by_key[(m, "open", r["start_height"], r["objects"])])
-             for m in models for r in rows
-             if r["model"] == m and r["mode"] == "closed" and (m, "open", r["start_height"], r["objects"]) in by_key]
+    lines = [diff_line(f"{r['model']}: closed - open", r, by_key[(r["model"], "open", r["start_height"], r["objects"])])
+             for r in rows  # model-major, as cells() orders them
+             if r["mode"] == "closed" and (r["model"], "open", r["start_height"], r["objects"]) in by_key]
     if lines:
         out += ["\n## Closed minus open loop (paired: the same scenes)"] + [head[0], head[1].format("model"), head[2]] + lines
-    lines = [diff_line(f"{m} - {models[0]} ({r['mode']})", r, by_key[(models[0], r["mode"], r["start_height"], r["objects"])])
-             for m in models[1:] for r in rows
-             if r["model"] == m and (models[0], r["mode"], r["start_height"], r["objects"]) in by_key]
+    lines = [diff_line(f"{r['model']} - {models[0]} ({r['mode']})", r,
+                       by_key[(models[0], r["mode"], r["start_height"], r["objects"])])
+             for r in rows if r["model"] != models[0] and (models[0], r["mode"], r["start_height"], r["objects"]) in by_key]
     if lines:
         out += [f"\n## Each model minus {models[0]} (paired)"] + [head[0], head[1].format("comparison"), head[2]] + lines
     return "\n".join(out) + ("\n" if out else "")

@@ -276,16 +276,14 @@ def env_scenes(seed: int, num_envs: int, cfg: SimConfig) -> list[tuple]:
 
     Slot k gets kind cfg.slot_kind(k); a scene where the generator could not place every
     object is redrawn from the next sub-seed (deterministic)."""
-    from hrg_jax import scenes
-
+    slot_configs = [dataclasses.replace(cfg.scene_config(), kinds=(cfg.slot_kind(k),), min_objects=1, max_objects=1)
+                    for k in range(cfg.num_objects)]
     out = []
     for i in range(num_envs):
         for attempt in range(20):
             rng = np.random.default_rng([seed, i, attempt])
             objs: list[Any] = []
-            for k in range(cfg.num_objects):  # one object of the slot's kind, placed among the others
-                sc = dataclasses.replace(cfg.scene_config(), kinds=(cfg.slot_kind(k),), min_objects=1,
-                                         max_objects=1)
+            for sc in slot_configs:  # one object of the slot's kind, placed among the others
                 placed = _place(rng, sc, objs)
                 if placed is None:
                     break
@@ -306,8 +304,7 @@ def _place(rng: np.random.Generator, sc: Any, others: list, tries: int = 60) -> 
 
     for _ in range(tries):
         for obj in scenes.sample_scene(rng, sc).objects:
-            if all(np.hypot(*np.subtract(obj.pos[:2], o.pos[:2])) > obj.radius + o.radius + sc.min_gap
-                   for o in others):
+            if scenes.is_clear(obj.pos[:2], obj.radius, others, sc.min_gap):
                 return obj
     return None
 

@@ -164,8 +164,10 @@ def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_p
     )
     # Solver: 10 iterations and 10 line-search steps, not the 5/8 of REFERENCE §8's pick task.
     # With 5/8, MJX let network grasps of boxes slip during the lift that native MuJoCo held
-    # with the same plan (open loop, 3 boxes, 400 envs: 74.8% vs 97.0%); 10/10: 63/64 vs 63/64
-    # on the first 64 envs, for ~20% more MJX time.
+    # with the same plan (open loop, 3 boxes, 400 envs: 74.8% vs 97.0%); with 10/10 on the
+    # first 64 of those envs MJX 63/64, native 62/64, for ~20% more MJX time.
+    # impratio 10 (not 1): with 1, round objects crept out of the pads during the hold
+    # (native oracle, spheres: 0/16 vs 16/16).
     return f"""<mujoco model="panda_grasp">
 <compiler angle="radian" autolimits="true"/>
 <option timestep="0.005" integrator="implicitfast" iterations="10" ls_iterations="10"

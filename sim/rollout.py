@@ -161,7 +161,6 @@ def program_key(cfg: E.SimConfig, template: mujoco.MjModel, perception: Percepti
     values (MJX reads many as trace-time constants), perception, argument shapes, shardings,
     library versions and our own source code."""
     import jaxlib
-    from mujoco import mjx as _mjx  # noqa: F401  (version via mujoco)
 
     buf = np.zeros(mujoco.mj_sizeModel(template), np.uint8)
     mujoco.mj_saveModel(template, None, buf)
@@ -178,7 +177,7 @@ def compile_rollout(cfg: E.SimConfig, template: mujoco.MjModel, qadr: np.ndarray
                     cache_dir: Path | None = None) -> tuple[Callable[..., dict[str, jax.Array]], dict[str, Any]]:
     """make_rollout, traced and compiled for `args` = (batched_model, params, q_start, net_args).
 
-    Tracing the vmapped MJX episode takes 25-40 s on a 2-core CPU even when the persistent
+    Tracing the vmapped MJX episode takes 15-25 s on a 2-core CPU even when the persistent
     compilation cache holds the compiled program. With cache_dir, the traced program is stored
     as a jax.export artefact keyed by program_key, so a later run with the same key skips the
     trace: it deserialises the StableHLO and compiles it (a persistent-cache hit). Returns

@@ -60,6 +60,11 @@ def _setup_jax(devices: int) -> None:
                                    + f" --xla_force_host_platform_device_count={devices}").strip()
 
 
+def parse_kinds(text: str) -> tuple[str, ...]:
+    """--kinds "box, sphere" -> ("box", "sphere")."""
+    return tuple(k.strip() for k in text.split(",") if k.strip())
+
+
 def program_cache_dir() -> Path:
     """Where exported rollout programs live: $HRG_SIM_PROGRAMS, else beside the JAX cache."""
     return Path(os.environ.get("HRG_SIM_PROGRAMS", Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).parent / "sim_programs"))
@@ -80,7 +85,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     try:
         cfg = E.SimConfig(num_objects=args.objects, start_height=args.start_height,
-                          kinds=tuple(k.strip() for k in args.kinds.split(",") if k.strip()))
+                          kinds=parse_kinds(args.kinds))
     except ValueError as e:
         raise SystemExit(f"--kinds {args.kinds!r}: {e}") from None
     if args.physics == "mjx" and any(k.startswith("capsule") for k in cfg.kinds):
@@ -133,8 +138,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         compiled, timing = R.compile_rollout(cfg, mj, qadr, perception, in_axes, first, open_loop=open_loop,
                                              cache_dir=cache_dir)
         compile_s, trace_s, export_cache = timing["compile_s"], timing["trace_s"], timing["export_cache"]
-        print(f"trace {timing['trace_s']:.1f} s, trace + compile {compile_s:.1f} s "
-              f"(exported-program cache: {timing['export_cache']}); {n_pad // chunk} chunk(s) of {chunk} envs",
+        print(f"trace {trace_s:.1f} s, trace + compile {compile_s:.1f} s "
+              f"(exported-program cache: {export_cache}); {n_pad // chunk} chunk(s) of {chunk} envs",
               flush=True)
         t0 = time.perf_counter()
         parts = [jax.device_get(compiled(*(first if start == 0 else chunk_args(start)[0])))
