@@ -14,7 +14,8 @@ def _draw(ax: Any, rects: np.ndarray, valid: np.ndarray, colour: str, lw: float)
         c = rect_to_corners(np.asarray(r, np.float64))
         ring = np.concatenate([c, c[:1]])
         ax.plot(ring[:, 1], ring[:, 0], color=colour, lw=lw)
-        ax.plot(ring[1:3, 1], ring[1:3, 0], color=colour, lw=lw * 2)  # the opening edge, thicker
+        for jaw in (ring[1:3], ring[3:5]):  # the jaws (edges 1->2 and 3->0), thicker
+            ax.plot(jaw[:, 1], jaw[:, 0], color=colour, lw=lw * 2)
 
 
 def save_figures(examples: list[dict[str, np.ndarray]], out_dir: Path, input_mode: str = "d") -> list[Path]:

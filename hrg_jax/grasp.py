@@ -41,7 +41,8 @@ def wrap_angle(angle: Array) -> Array:
 
 
 def rect_to_corners(rect: Array) -> Array:
-    """Corners ``[..., 4, 2]`` as (row, col); edge 0->1 is a jaw, edge 1->2 the opening."""
+    """Corners ``[..., 4, 2]`` as (row, col) in Cornell order: edge 0->1 runs along the
+    opening (its length is the opening, its direction the angle), edge 1->2 is a jaw."""
     xp = _xp(rect)
     rect = xp.asarray(rect)
     row, col, angle, length, width = (rect[..., i] for i in range(5))
@@ -52,20 +53,26 @@ def rect_to_corners(rect: Array) -> Array:
     half_w = (width / 2)[..., None] * jaw_dir
     corners = [
         centre - half_l - half_w,
-        centre - half_l + half_w,
-        centre + half_l + half_w,
         centre + half_l - half_w,
+        centre + half_l + half_w,
+        centre - half_l + half_w,
     ]
     return xp.stack(corners, axis=-2)
 
 
 def corners_to_rect(corners: Array) -> Array:
-    """Rectangles ``[..., 5]`` from (row, col) corners in Cornell order (edge 0->1 a jaw)."""
+    """Rectangles ``[..., 5]`` from (row, col) corners in Cornell order.
+
+    The field's reading of Cornell's ``cpos`` files (GG-CNN, GR-ConvNet and HRG-Net loaders,
+    hence every published Cornell figure and the released weights): edge 0->1 is the
+    opening, so angle and opening come from p1 - p0, and edge 1->2 is the jaw
+    (docs/DATA.md shows it on a real file).
+    """
     xp = _xp(corners)
     corners = xp.asarray(corners)
     centre = corners.mean(axis=-2)
-    jaw = corners[..., 1, :] - corners[..., 0, :]
-    opening = corners[..., 2, :] - corners[..., 1, :]
+    opening = corners[..., 1, :] - corners[..., 0, :]
+    jaw = corners[..., 2, :] - corners[..., 1, :]
     length = xp.sqrt((opening**2).sum(-1))
     width = xp.sqrt((jaw**2).sum(-1))
     # Opening direction (d_row, d_col) = (-sin a, cos a)  =>  a = atan2(-d_row, d_col).

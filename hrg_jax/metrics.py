@@ -49,7 +49,8 @@ def _slab_len(px, py, dx, dy, hx, hy, nx, ny, keep_on_line: bool):
     return jnp.where(ok & (t1 > t0), t1 - t0, 0.0)
 
 
-_CORNER_SIGNS = ((-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0))  # rect_to_corners' order
+# (opening, jaw) half-extent signs of the corners, counter-clockwise in the (u, v) frame
+_CORNER_SIGNS = ((-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0))
 
 
 def _frame_edges(ox, oy, length, width, u, v):  # noqa: ANN001, ANN202  (elementwise arrays)

@@ -29,8 +29,9 @@ def _write_pcd(path, step=7):
 
 
 def _rect_lines(r0, c0, length=40.0, jaw=20.0):
-    """Four 'x y' lines of an axis-aligned rectangle (jaw along rows, opening along cols)."""
-    pts = [(r0, c0), (r0 + jaw, c0), (r0 + jaw, c0 + length), (r0, c0 + length)]
+    """Four 'x y' lines of an axis-aligned rectangle in Cornell order: edge 0->1 the opening
+    (along cols), edge 1->2 a jaw (along rows)."""
+    pts = [(r0, c0), (r0, c0 + length), (r0 + jaw, c0 + length), (r0 + jaw, c0)]
     return "".join(f"{c:.2f} {r:.2f}\n" for r, c in pts)
 
 

@@ -33,8 +33,8 @@ def test_opening_direction_convention() -> None:
     # angle = +pi/4 is counter-clockwise on the displayed image: the opening points up-right.
     rect = np.array([50.0, 50.0, math.pi / 4, 20.0, 4.0])
     c = rect_to_corners(rect)
-    opening = c[2] - c[1]
-    jaw = c[1] - c[0]
+    opening = c[1] - c[0]  # Cornell order: edge 0->1 along the opening, 1->2 a jaw
+    jaw = c[2] - c[1]
     np.testing.assert_allclose(np.linalg.norm(opening), 20.0)
     np.testing.assert_allclose(np.linalg.norm(jaw), 4.0)
     unit = opening / 20.0
