@@ -56,6 +56,10 @@ class TrainConfig:
     split: str = "image"  # Cornell: image | object
     depth: str = "perfect"  # Jacquard: perfect | stereo
     crop: str = "center"  # center | label_center (leaks label positions; flagged in results)
+    # Input window in source pixels; 0: the dataset's published protocol (Cornell: image_size px at
+    # native resolution; Jacquard and built-in data: the whole image), else that window, resized.
+    crop_size: int = 0
+    skip_bad: bool = False  # skip unreadable samples and lines (counted, named in the log and workdir)
     synthetic_num: int = 2000
     synthetic_size: int = 224
     synthetic_objects: int = 5
@@ -89,6 +93,8 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if not 0 < self.synthetic_height_min < self.synthetic_height_max:
             raise ValueError("--synthetic-height-min/max: need 0 < min < max (metres above the table)")
+        if self.crop_size < 0:
+            raise ValueError(f"--crop-size must be >= 0 (0: the dataset's protocol), got {self.crop_size}")
         if not 0 <= self.fold < 5:
             raise ValueError(f"--fold must be in 0..4, got {self.fold}")
         return self
@@ -123,12 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description="Train a grasp network (hrg-jax).")
     ap.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named defaults: paper, quick")
     for f in dataclasses.fields(TrainConfig):
-        if f.name in ("preset", "model_overrides", "layer_fusion"):
+        if f.name in ("preset", "model_overrides", "layer_fusion", "skip_bad"):
             continue
         kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
         ap.add_argument(_flag(f.name), type=kind, default=None, help=f"default: {f.default!r}")
     ap.add_argument("--layer-fusion", dest="layer_fusion", action=argparse.BooleanOptionalAction, default=None,
                     help="HRG-Net head on all branches (default) or the high-resolution branch only")
+    ap.add_argument("--skip-bad", dest="skip_bad", action="store_true", default=None,
+                    help="skip bad samples and grasp lines (count and names in the log, metrics.csv and "
+                         "WORKDIR/bad_samples.json); without it a bad file stops the run at start")
     ap.add_argument("--model-overrides", type=json.loads, default=None,
                     help='JSON dict of model config overrides, e.g. \'{"widths": [8, 16, 32, 64]}\'')
     return ap

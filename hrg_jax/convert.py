@@ -20,6 +20,7 @@ import numpy as np
 from flax import traverse_util
 
 from hrg_jax import torch_pickle
+from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.models import INPUT_CHANNELS, abstract_variables, get, save
 
 IGNORED_SUFFIXES = (".num_batches_tracked",)
@@ -94,8 +95,16 @@ def to_variables(state_dict: Mapping[str, np.ndarray], module: nn.Module, input_
 
 
 def convert(src: str | Path, model: str, input_mode: str, out: str | Path,
-            overrides: Mapping[str, Any] | None = None) -> Path:
-    """Convert a PyTorch weights file to an exported model directory `out`; returns it."""
+            overrides: Mapping[str, Any] | None = None, *, dataset: str = "cornell",
+            image_size: int | None = None, crop_size: int | None = None) -> Path:
+    """Convert a PyTorch weights file to an exported model directory `out`; returns it.
+
+    ``dataset``/``image_size``/``crop_size`` say how the weights were trained (the released
+    GG-CNN: Cornell, 300 px at native resolution); they are recorded in model.json as
+    ``preprocess`` so evaluation and prediction feed the model inputs at its own scale.
+    ``image_size`` None: the public code's size for the model (GG-CNN 300, others 224).
+    """
+    image_size = default_image_size(model) if image_size is None else int(image_size)
     if input_mode not in INPUT_CHANNELS:
         raise ValueError(f"--input must be one of {sorted(INPUT_CHANNELS)}, got {input_mode!r}")
     channels = INPUT_CHANNELS[input_mode]
@@ -104,7 +113,13 @@ def convert(src: str | Path, model: str, input_mode: str, out: str | Path,
     module = get(model, input_channels=channels, **overrides)
     variables = to_variables(sd, module, channels)
     return save(out, model, channels, variables, input_mode=input_mode, overrides=overrides,
-                extra={"source": f"converted from PyTorch {Path(src).name}"})
+                extra={"source": f"converted from PyTorch {Path(src).name}", "image_size": int(image_size),
+                       "preprocess": preprocess_spec(dataset, input_mode, image_size, "center", crop_size)})
+
+
+def default_image_size(model: str) -> int:
+    """The input size the public code trains a model at: GG-CNN 300 px, GR-ConvNet/HRG-Net 224."""
+    return 300 if model.startswith("ggcnn") else 224
 
 
 def _parse_override(text: str) -> tuple[str, Any]:
@@ -127,9 +142,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", required=True, type=Path, help="output model directory")
     p.add_argument("--set", dest="overrides", action="append", type=_parse_override, default=[],
                    metavar="KEY=VALUE", help="config override (JSON value), e.g. layer_fusion=false")
+    p.add_argument("--dataset", choices=("cornell", "jacquard", "synthetic"), default="cornell",
+                   help="what the weights were trained on, which sets the input protocol (default: cornell)")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="the network input size the weights were trained at (default: GG-CNN 300, others 224)")
+    p.add_argument("--crop-size", type=int, default=None,
+                   help="source-pixel window, resized to --image-size (default: the dataset's protocol)")
     args = p.parse_args(argv)
-    out = convert(args.src, args.model, args.input, args.out, dict(args.overrides))
-    print(f"wrote {out} ({args.model}, input {args.input})")
+    out = convert(args.src, args.model, args.input, args.out, dict(args.overrides), dataset=args.dataset,
+                  image_size=args.image_size, crop_size=args.crop_size)
+    pre = json.loads((out / "model.json").read_text())["preprocess"]
+    window = f"{pre['crop_size']} px window" if pre["crop_size"] else "whole image"
+    print(f"wrote {out} ({args.model}, input {args.input}; trained on {args.dataset}: {window} -> "
+          f"{pre['image_size']} px)")
 
 
 if __name__ == "__main__":

@@ -20,9 +20,10 @@ import numpy as np
 
 from hrg_jax import models
 from hrg_jax.config import TrainConfig, load_config
+from hrg_jax.data.preprocess import protocol_crop_size
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
-from hrg_jax.train import MAPS, Placement, eval_batches
+from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
 
 
 def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, Any], Any, dict[str, Any], TrainConfig | None]:
@@ -118,14 +119,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ms = ms_per_image(make_predict(module, args.top_n), variables, (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or args.path)
     out_dir.mkdir(parents=True, exist_ok=True)
+    n_bad = write_bad_log(out_dir, loader)
     results = {
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
         "n_images": res["n_images"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
         "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
         "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
-        "label_crop_leak": cfg.crop == "label_center",
+        "crop_size": protocol_crop_size(cfg.dataset, cfg.image_size, cfg.crop_size or None),
+        "label_crop_leak": cfg.crop == "label_center", "n_bad": n_bad,
     }
+    if n_bad:
+        results["bad_samples"] = json.loads((out_dir / "bad_samples.json").read_text())
     if cfg.dataset == "cornell":
         results.update(cornell_split=cfg.split, fold=cfg.fold)
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -134,6 +139,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
         save_figures(res["examples"], out_dir / "figures", input_mode=cfg.input)
     leak = " [LEAKS LABEL POSITIONS: label-centred crop]" if results["label_crop_leak"] else ""
+    leak += f" [{n_bad} bad samples/lines skipped]" if n_bad else ""
     print(f"[evaluate] {spec['model']} on {cfg.dataset}/{args.split}: accuracy {res['accuracy']:.4f} "
           f"(top-{args.top_n} {res['accuracy_topn']:.4f}), {res['n_images']} images, "
           f"{ms:.2f} ms/image{leak} -> {out_dir / 'results.json'}", flush=True)
@@ -163,10 +169,13 @@ def run_folds(args: argparse.Namespace) -> dict[str, Any]:
 
 def _eval_config(cfg: TrainConfig | None, spec: dict[str, Any], args: argparse.Namespace) -> TrainConfig:
     """The data side of evaluation: the workdir's config, overridden by flags."""
+    pre = spec.get("preprocess") or {}
     base = cfg or TrainConfig(model=spec["model"], input=spec.get("input", "d"),
-                              image_size=int(spec.get("image_size", 224)))
-    changes = {k: getattr(args, k) for k in ("dataset", "data_dir", "image_size", "fold", "depth", "crop")
-               if getattr(args, k, None) is not None}
+                              image_size=int(pre.get("image_size", spec.get("image_size", 224))))
+    changes = {k: getattr(args, k) for k in ("dataset", "data_dir", "image_size", "fold", "depth", "crop",
+                                             "crop_size") if getattr(args, k, None) is not None}
+    if args.skip_bad:
+        changes["skip_bad"] = True
     if args.cornell_split is not None:
         changes["split"] = args.cornell_split
     if cfg is None and "dataset" not in changes:
@@ -186,7 +195,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--fold", type=int, default=None)
     ap.add_argument("--cornell-split", choices=("image", "object"), default=None)
     ap.add_argument("--depth", choices=("perfect", "stereo"), default=None)
-    ap.add_argument("--crop", choices=("center", "label_center"), default=None)
+    ap.add_argument("--crop", choices=("center", "label_center"), default=None,
+                    help="center (default) or label_center, the public code's crop on the labels' mean "
+                         "(leaks the label position; flagged in results.json)")
+    ap.add_argument("--crop-size", type=int, default=None,
+                    help="input window in source pixels, resized to --image-size (default: the dataset's "
+                         "protocol: Cornell image-size px at native resolution, Jacquard the whole image)")
+    ap.add_argument("--skip-bad", action="store_true",
+                    help="skip bad samples and lines (count in results.json, list in bad_samples.json); "
+                         "without it a bad file stops the evaluation at start")
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")

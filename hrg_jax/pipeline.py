@@ -33,7 +33,8 @@ def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:
     data_dir = synthetic_dir(cfg, workdir) if cfg.dataset == "synthetic" else cfg.data_dir
     kind = "jacquard" if cfg.dataset == "synthetic" else cfg.dataset  # built-in data is in Jacquard format
     return build_dataset(kind, data_dir, input_mode=cfg.input, output_size=cfg.image_size, depth=cfg.depth,
-                         crop=cfg.crop, split=cfg.split, fold=cfg.fold, seed=cfg.seed)
+                         crop=cfg.crop, crop_size=cfg.crop_size or None, split=cfg.split, fold=cfg.fold,
+                         seed=cfg.seed, skip_bad=cfg.skip_bad)
 
 
 def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:

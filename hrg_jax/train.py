@@ -28,6 +28,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from hrg_jax import models
 from hrg_jax.checkpoint import RunCheckpoints
 from hrg_jax.config import TrainConfig
+from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
 
@@ -240,7 +241,7 @@ class _MetricsLog:
     """metrics.csv (one row per epoch) and TensorBoard event files in the workdir."""
 
     FIELDS = ("epoch", "step", "train_loss", "loss_pos", "loss_cos", "loss_sin", "loss_width",
-              "val_loss", "val_accuracy", "val_accuracy_topn", "images_per_s", "wall_s")
+              "val_loss", "val_accuracy", "val_accuracy_topn", "images_per_s", "wall_s", "bad_samples")
 
     def __init__(self, workdir: Path) -> None:
         self.path = workdir / "metrics.csv"
@@ -305,6 +306,10 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     if cfg.batch_size % placement.size:
         raise ValueError(f"--batch-size {cfg.batch_size} is not divisible by {placement.size} devices")
     train_loader, val_loader = loaders if loaders is not None else make_loaders(cfg, workdir)
+    n_bad = write_bad_log(workdir, train_loader, val_loader)
+    if n_bad and not quiet:
+        print(f"[train] --skip-bad: {n_bad} bad samples or lines skipped, listed in "
+              f"{workdir / 'bad_samples.json'}", flush=True)
     channels = models.INPUT_CHANNELS[cfg.input]
     module = models.get(cfg.model, input_channels=channels, **cfg.model_kwargs())
     tx = make_optimizer(cfg, len(train_loader))
@@ -400,6 +405,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                         print(f"[train] epoch {epoch + 1}: val accuracy {val['accuracy']:.4f} "
                               f"(top-{cfg.top_n} {val['accuracy_topn']:.4f}) on {val['n_images']} images", flush=True)
                 if epoch_done:
+                    row["bad_samples"] = write_bad_log(workdir, train_loader, val_loader)
                     logbook.row(row)
                     save(val_acc)
         ckpts.wait()
@@ -411,6 +417,19 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     if interrupted:
         print(f"[train] stopped at step {step}; rerun the same command to resume", file=sys.stderr, flush=True)
     return RunResult(workdir, step, train_loader.state()["epoch"], history, val, interrupted)
+
+
+def write_bad_log(out_dir: Path, *loaders: Any) -> int:
+    """WORKDIR/bad_samples.json: every sample or line skipped under --skip-bad (scan and run);
+    returns their number (0 and no file when nothing was skipped)."""
+    entries: dict[tuple, dict] = {}
+    for loader in loaders:
+        bad = getattr(getattr(getattr(loader, "dataset", None), "source", None), "bad", None)
+        for e in (bad.summary() if bad is not None else []):
+            entries[(e["file"], e["line"])] = e
+    if entries:
+        (out_dir / "bad_samples.json").write_text(json.dumps(list(entries.values()), indent=1) + "\n")
+    return len(entries)
 
 
 def _progress(total: int, start: int, desc: str, quiet: bool) -> Any:
@@ -448,4 +467,6 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int) -> No
     models.save(workdir, cfg.model, models.INPUT_CHANNELS[cfg.input], variables, input_mode=cfg.input,
                 overrides=cfg.model_kwargs(),
                 extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
-                       "image_size": cfg.image_size, "crop": cfg.crop})
+                       "image_size": cfg.image_size, "crop": cfg.crop,
+                       "preprocess": preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop,
+                                                     cfg.crop_size)})

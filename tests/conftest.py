@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -30,6 +32,21 @@ def jacquard_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
+def real_cornell_dir() -> Path:
+    """Folder of the 20 real Cornell images (folder 01: pcd0100-pcd0119, RGB, depth TIFF, cpos, cneg)."""
+    return shared_path("cornell_samples")
+
+
+@pytest.fixture(scope="session")
 def ggcnn_cornell_weights() -> Path:
     """Real GG-CNN state_dict trained on Cornell."""
     return shared_path("weights", "ggcnn_cornell_epoch23_statedict.pt")
+
+
+@pytest.fixture(scope="session")
+def converted_ggcnn(ggcnn_cornell_weights: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The real Cornell GG-CNN weights converted with the CLI (defaults: Cornell, 300 px)."""
+    out = tmp_path_factory.mktemp("ggcnn") / "model"
+    subprocess.run([sys.executable, "-m", "hrg_jax.convert", str(ggcnn_cornell_weights), "--model", "ggcnn",
+                    "--input", "d", "--out", str(out)], check=True, cwd=REPO_ROOT, capture_output=True)
+    return out

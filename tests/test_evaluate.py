@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -15,18 +13,6 @@ from hrg_jax.config import TrainConfig
 from hrg_jax.evaluate import main as evaluate_main
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def converted_ggcnn(ggcnn_cornell_weights: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The real Cornell GG-CNN weights converted with the CLI."""
-    out = tmp_path_factory.mktemp("ggcnn") / "model"
-    subprocess.run([sys.executable, "-m", "hrg_jax.convert", str(ggcnn_cornell_weights), "--model", "ggcnn",
-                    "--input", "d", "--out", str(out)], check=True, cwd=REPO, capture_output=True)
-    return out
-
 
 def test_evaluate_converted_ggcnn_on_real_jacquard(converted_ggcnn: Path, jacquard_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "eval"

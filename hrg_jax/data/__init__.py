@@ -7,12 +7,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from hrg_jax.data.base import DatasetError, RawSample
-from hrg_jax.data.cornell import DEFAULT_CROP, CornellSource, cornell_folds
+from hrg_jax.data.cornell import CornellSource, cornell_folds
 from hrg_jax.data.dataset import GraspDataset
 from hrg_jax.data.jacquard import JacquardSource, split_by_object
 from hrg_jax.data.loader import Loader
-from hrg_jax.data.preprocess import input_channels, normalise_depth, normalise_rgb
+from hrg_jax.data.preprocess import input_channels, normalise_depth, normalise_rgb, protocol_crop_size
+from hrg_jax.data.scan import drop, scan_indices
 
 KINDS = ("synthetic", "jacquard", "cornell")
 __all__ = ["DatasetError", "RawSample", "CornellSource", "JacquardSource", "GraspDataset", "Loader",
@@ -50,23 +53,29 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
                   crop_size: int | None = None, split: str = "image", fold: int = 0, n_folds: int = 5,
                   seed: int = 0, skip_bad: bool = False, cache_dir: str | Path = "workdir/data",
                   synthetic_num: int = 2000, synthetic_size: int = 224,
-                  zoom_range: tuple[float, float] = (0.5, 1.0)) -> tuple[GraspDataset, GraspDataset]:
-    """(train, validation) datasets; the split follows REFERENCE §3.
+                  zoom_range: tuple[float, float] = (0.5, 1.0), scan: bool = True) -> tuple[GraspDataset, GraspDataset]:
+    """(train, validation) datasets with the published split and input protocol (docs/DATA.md).
 
-    Jacquard / synthetic: 90/10 by sorted object folder. Cornell: fold ``fold`` of
-    ``n_folds``-fold cross-validation, ``split`` = ``image`` or ``object``, seeded by ``seed``,
-    with a centred crop of ``crop_size`` (default 360 px) unless ``crop='label_center'``.
+    Jacquard / synthetic: 90/10 by sorted object folder, the whole image resized to
+    ``output_size``. Cornell: fold ``fold`` of ``n_folds``-fold cross-validation, ``split`` =
+    ``image`` or ``object``, seeded by ``seed``, a window of ``output_size`` px at native
+    resolution, centred on the image (``crop='label_center'``: on the labels, which leaks).
+    ``crop_size`` > 0 takes that window instead, resized to ``output_size``. ``scan``: check every
+    sample's files first (hrg_jax.data.scan): bad ones raise, or are dropped under ``skip_bad``.
     """
     src = open_source(kind, data_dir, depth=depth, skip_bad=skip_bad, cache_dir=cache_dir,
                       synthetic_num=synthetic_num, synthetic_size=synthetic_size, seed=seed)
     meta = {"dataset": kind, "data_dir": str(getattr(src, "root", data_dir))}
     if kind == "cornell":
         train_idx, val_idx = cornell_folds(src, n_folds, split, seed)[fold]
-        crop_size = DEFAULT_CROP if crop_size is None else crop_size
         meta.update(split=f"{split}-wise", fold=fold, n_folds=n_folds)
     else:
         train_idx, val_idx = split_by_object(src.objects)
         meta.update(split="object folders 90/10", depth=depth)
+    if scan:
+        bad = scan_indices(src, np.concatenate([train_idx, val_idx]), rgb=input_mode != "d", depth=input_mode != "rgb")
+        train_idx, val_idx = drop(train_idx, bad), drop(val_idx, bad)
+    crop_size = protocol_crop_size(kind, output_size, crop_size)
     common = dict(output_size=output_size, input_mode=input_mode, crop=crop, crop_size=crop_size,
                   zoom_range=zoom_range)
     return (GraspDataset(src, train_idx, meta=dict(meta), **common),

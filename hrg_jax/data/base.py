@@ -119,3 +119,34 @@ def write_mask(path: Path, mask: np.ndarray) -> None:
     """Write a uint8 mask PNG (0 background, 255 object)."""
     if not cv2.imwrite(str(path), np.asarray(mask, np.uint8)):
         raise OSError(f"could not write {path}")
+
+
+# Cheap integrity checks for the start-up scan: the signature at the start and, where the
+# format has one, the trailer at the end (a file cut off mid-write loses its trailer).
+_SIGNATURES = {".png": ((b"\x89PNG\r\n\x1a\n",), b"IEND\xaeB`\x82"),
+               ".tiff": ((b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"), None),
+               ".tif": ((b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"), None),
+               ".jpg": ((b"\xff\xd8",), b"\xff\xd9"), ".jpeg": ((b"\xff\xd8",), b"\xff\xd9")}
+
+
+def check_image_file(path: Path, what: str) -> None:
+    """DatasetError unless ``path`` exists and starts (and ends) as its format must.
+
+    Reads a few bytes only, so a scan of 50k samples takes seconds; a file whose pixel data
+    is corrupt inside can still fail later, when it is decoded.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(path, f"missing {what} file")
+    heads, tail = _SIGNATURES.get(path.suffix.lower(), ((), None))
+    size = path.stat().st_size
+    if size == 0:
+        raise DatasetError(path, f"empty {what} file")
+    with path.open("rb") as f:
+        head = f.read(8)
+        if heads and not any(head.startswith(h) for h in heads):
+            raise DatasetError(path, f"not a {path.suffix[1:].upper()} file (bad signature {head[:4]!r})")
+        if tail is not None:
+            f.seek(max(size - len(tail), 0))
+            if f.read() != tail:
+                raise DatasetError(path, f"truncated {what} file (no {path.suffix[1:].upper()} end marker)")

@@ -2,7 +2,9 @@
 
 Files per image: ``pcdNNNNr.png`` (RGB 640x480), ``pcdNNNNd.tiff`` (float32 depth made by
 ``python -m hrg_jax.data.cornell_depth``), ``pcdNNNNcpos.txt`` (positive rectangles: 4 lines
-``x y`` per rectangle, x = column, y = row, Cornell corner order; NaN rectangles skipped).
+``x y`` per rectangle, x = column, y = row; edge 0->1 is the opening, edge 1->2 a jaw, as the
+field reads them, see hrg_jax.grasp.corners_to_rect; NaN rectangles skipped). ``cneg`` files
+(negative rectangles) are not read: the metric and the targets use positives only.
 """
 from __future__ import annotations
 
@@ -12,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hrg_jax.data.base import BadLog, DatasetError, RawSample, read_depth, read_rgb, skip_or_raise
+from hrg_jax.data.base import BadLog, DatasetError, RawSample, check_image_file, read_depth, read_rgb, skip_or_raise
 from hrg_jax.grasp import corners_to_rect
 
 log = logging.getLogger("hrg_jax.data")
 CORNELL_SHAPE = (480, 640)
-DEFAULT_CROP = 360  # centred square (px) holding Cornell's objects; not label-dependent
 _NAME = re.compile(r"pcd(\d+)cpos\.txt$")
 
 
@@ -92,6 +93,19 @@ class CornellSource:
             raise DatasetError(z, f"no object id for images {missing[:5]} (expected 'image object ...')")
         self.object_source = str(z)
         return [table[num] for num in self.numbers]
+
+    def check(self, i: int, rgb: bool = True, depth: bool = True) -> None:
+        """Fast check of image ``i`` for the start-up scan: rectangles parse, images present and whole."""
+        p = self.prefixes[i]
+        parse_rects(Path(f"{p}cpos.txt"), self.skip_bad, self.bad)
+        if rgb:
+            check_image_file(Path(f"{p}r.png"), "image")
+        if depth:
+            dpath = Path(f"{p}d.tiff")
+            if not dpath.is_file():
+                raise DatasetError(dpath, "missing depth file (run: python -m hrg_jax.data.cornell_depth "
+                                          f"{self.root})")
+            check_image_file(dpath, "depth")
 
     def load(self, i: int, rgb: bool = True, depth: bool = True) -> RawSample:
         """Read image ``i``; DatasetError names the file (bad lines skipped when skip_bad)."""

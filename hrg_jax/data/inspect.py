@@ -1,6 +1,7 @@
 """Dataset check: ``python -m hrg_jax.data.inspect DATA_DIR --dataset {jacquard,cornell}``.
 
-Loads every sample (bad files and lines are listed, not fatal), summarises sizes, depth
+Loads every sample (bad files and lines are all listed; the exit status is 1 when there are
+any, unless ``--skip-bad``), summarises sizes, depth
 range and rectangle counts, and measures the label round trip: each sample's targets drawn at
 the training resolution, decoded back to rectangles (hrg_jax.grasp.decode) and scored with
 the exact metric (hrg_jax.metrics.grasp_correct) against that sample's own rectangles.
@@ -15,8 +16,7 @@ import numpy as np
 
 from hrg_jax.data import open_source
 from hrg_jax.data.base import DatasetError
-from hrg_jax.data.cornell import DEFAULT_CROP
-from hrg_jax.data.preprocess import prepare
+from hrg_jax.data.preprocess import prepare, protocol_crop_size
 
 
 def _roundtrip(rect_sets: list[np.ndarray], size: int, chunk: int = 8) -> np.ndarray:
@@ -51,8 +51,7 @@ def inspect_dataset(data_dir: str | Path, dataset: str = "jacquard", *, depth: s
                     size: int = 224, crop_size: int | None = None, roundtrip: bool = True) -> dict:
     """Summary dict: n_samples, n_grasps, n_bad, bad, sizes, depth range, roundtrip_accuracy."""
     src = open_source(dataset, data_dir, depth=depth, skip_bad=True)
-    if dataset == "cornell" and crop_size is None:
-        crop_size = DEFAULT_CROP
+    crop_size = protocol_crop_size(dataset, size, crop_size)
     sizes: dict[str, int] = {}
     counts, dmin, dmax, rect_sets, names = [], np.inf, -np.inf, [], []
     for i in range(len(src)):
@@ -93,6 +92,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--size", type=int, default=224, help="training resolution of the round trip")
     ap.add_argument("--crop-size", type=int, default=None)
     ap.add_argument("--no-roundtrip", action="store_true")
+    ap.add_argument("--skip-bad", action="store_true",
+                    help="exit 0 although bad files were found (they are listed either way; without it "
+                         "inspect exits 1 when any file is bad, like train.py and evaluate.py stop)")
     ap.add_argument("--json", type=Path, default=None, help="also write the summary here")
     a = ap.parse_args(argv)
     try:
@@ -111,6 +113,9 @@ def main(argv: list[str] | None = None) -> dict:
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(summary, indent=1))
+    if summary["n_bad"] and not a.skip_bad:
+        raise SystemExit(f"error: {summary['n_bad']} bad files or lines (listed above); train.py and evaluate.py "
+                         "stop on them unless given --skip-bad")
     return summary
 
 

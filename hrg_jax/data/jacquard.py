@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hrg_jax.data.base import (BadLog, DatasetError, RawSample, read_depth, read_gray, read_rgb, skip_or_raise,
-                               write_depth, write_mask, write_rgb)
+from hrg_jax.data.base import (BadLog, DatasetError, RawSample, check_image_file, read_depth, read_gray, read_rgb,
+                               skip_or_raise, write_depth, write_mask, write_rgb)
 
 DEPTH_SUFFIX = {"perfect": "_perfect_depth.tiff", "stereo": "_stereo_depth.tiff"}
 
@@ -91,6 +91,15 @@ class JacquardSource:
         p = self.prefixes[i]
         return {"rgb": Path(f"{p}_RGB.png"), "depth": Path(f"{p}{DEPTH_SUFFIX[self.depth_kind]}"),
                 "mask": Path(f"{p}_mask.png"), "grasps": Path(f"{p}_grasps.txt")}
+
+    def check(self, i: int, rgb: bool = True, depth: bool = True) -> None:
+        """Fast check of sample ``i`` for the start-up scan: grasps parse, images present and whole."""
+        f = self.paths(i)
+        parse_grasps(f["grasps"], self.skip_bad, self.bad)
+        if rgb:
+            check_image_file(f["rgb"], "image")
+        if depth:
+            check_image_file(f["depth"], "depth")
 
     def load(self, i: int, rgb: bool = True, depth: bool = True) -> RawSample:
         """Read sample ``i``; DatasetError names the file (bad lines skipped when skip_bad)."""

@@ -50,6 +50,27 @@ def fill_depth_holes(depth: Any, xp: Any = np) -> Any:
     return xp.where(bad, far, depth).astype(xp.float32)
 
 
+def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = None) -> int | None:
+    """The input window (px of the source image) of a dataset's published protocol.
+
+    Cornell: a window of ``image_size`` pixels at the image's native resolution, not resized
+    (how GG-CNN, GR-ConvNet and HRG-Net evaluate, and the scale their Cornell weights expect;
+    docs/DATA.md). Jacquard and the built-in data: the whole image (its shorter side), resized
+    to ``image_size``. An explicit ``crop_size`` (> 0) wins: that window, resized.
+    """
+    if crop_size:
+        return int(crop_size)
+    return int(image_size) if dataset == "cornell" else None
+
+
+def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = "center",
+                    crop_size: int | None = None) -> dict:
+    """What a model's inputs were made with, recorded in model.json as ``preprocess``, so that
+    evaluation and prediction on a new image apply the same window, scale and channels."""
+    return {"dataset": dataset, "input": input_mode, "image_size": int(image_size), "crop": crop,
+            "crop_size": protocol_crop_size(dataset, image_size, crop_size)}
+
+
 def crop_window(shape: tuple[int, int], crop: str = "center", crop_size: int | None = None,
                 rects: np.ndarray | None = None) -> tuple[int, int, int]:
     """Square window (top, left, size): centred on the image, or on the labels' mean if asked."""
