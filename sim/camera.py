@@ -1,4 +1,8 @@
-"""Eye-in-hand depth camera (mjx.ray over pixels) and network perception -> world grasp plans."""
+"""Eye-in-hand depth camera (mjx.ray over pixels) and network perception -> world grasp plans.
+
+Perception runs the deployable predictor's core (hrg_jax.predict.core: one preprocessing, one
+decoder), so what the simulator measures is what a robot would run on the same depth image.
+"""
 from __future__ import annotations
 
 from typing import Any
@@ -12,7 +16,7 @@ from mujoco import mjx
 
 from hrg_jax import camera as hcam
 from hrg_jax import grasp as hgrasp
-from hrg_jax.data import preprocess
+from hrg_jax.predict import core as pcore
 from sim import controller as C
 from sim import robot
 from sim.rollout import Perception
@@ -48,10 +52,14 @@ def depth_native(m: mujoco.MjModel, d: mujoco.MjData, cam: int, intr: hcam.Camer
     return hcam.depth_from_ranges(dist.reshape(intr.height, intr.width), dirs_cam).astype(np.float32)
 
 
+def sim_protocol(size: int) -> pcore.Protocol:
+    """The camera's whole square image at its own resolution, depth input: no resize."""
+    return pcore.Protocol("d", int(size), None, "sim")
+
+
 def network_input(depth: jax.Array) -> jax.Array:
-    """[H, W] z-depth -> [H, W, 1] input preprocessed exactly as training (REFERENCE §4)."""
-    depth = preprocess.fill_depth_holes(depth, xp=jnp)  # holes -> farthest valid depth
-    return preprocess.normalise_depth(depth, xp=jnp)[..., None]
+    """[H, W] z-depth -> [H, W, 1] input, by the predictor's preprocessing (REFERENCE §4)."""
+    return pcore.network_input(depth, None, sim_protocol(depth.shape[0]))
 
 
 def pixel_to_world(row: jax.Array, col: jax.Array, z: jax.Array, cam_pos: jax.Array,
@@ -102,6 +110,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
     min_distance = max(1, round(min_distance * intr.height / 224))  # 20 px at 224 (REFERENCE §1)
+    protocol = sim_protocol(intr.height)
 
     def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:
         return depth_mjx(m, d, cam, intr), d.cam_xpos[cam], d.cam_xmat[cam].reshape(3, 3)
@@ -110,9 +119,8 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
         depth, cam_pos, cam_mat = obs
         out = module.apply(net_vars, network_input(depth)[None], train=False)
         maps = {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
-        dec = hgrasp.decode_with_scores(maps["pos"], maps["cos"], maps["sin"], maps["width"],
-                                        max_grasps=1, min_distance=min_distance,
-                                        threshold=threshold, width_scale=width_scale)
+        dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
+                           threshold=threshold, width_scale=width_scale)  # the predictor's decoder
         p = plan_from_rect(dec.rects[0], dec.scores[0], dec.valid[0], depth, cam_pos, cam_mat, intr)
         look = p.xyz[:2]
         if viewpoint == "entropy":

@@ -8,6 +8,7 @@ Pixel convention: integer (row, col) is a pixel centre (docs/CONTRACTS.md).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -53,6 +54,44 @@ def crop_resize(img: np.ndarray, window: tuple[int, int, int], out: int) -> np.n
     return res.reshape(out, out, *img.shape[2:])
 
 
+def resize_weights(n_src: int, start: int, size: int, out: int) -> np.ndarray:
+    """Weights [out, n_src] (float64) of ``crop_resize`` along one axis, as a matrix.
+
+    Source samples ``start .. start+size-1`` (indices outside 0..n_src-1 clamp to the edge,
+    i.e. ``crop_resize``'s edge padding) are resized to ``out`` samples with cv2's rules:
+    INTER_AREA (area overlap, overlaps under 1e-3 px dropped) when shrinking, INTER_LINEAR
+    (half-pixel centres, float32 positions, edge clamp) otherwise. ``R_h @ img @ R_w.T``
+    then equals ``crop_resize`` on float images (tests/test_predict.py measures it).
+    """
+    w = np.zeros((out, size), np.float64)
+    scale = size / out
+    if size > out:  # INTER_AREA: destination cell [i*scale, (i+1)*scale) of the source
+        for i in range(out):
+            lo, hi = i * scale, (i + 1) * scale
+            a, b = int(np.ceil(lo)), int(np.floor(hi))
+            if a - lo > 1e-3:
+                w[i, a - 1] = a - lo
+            w[i, a:min(b, size)] = 1.0
+            if hi - b > 1e-3 and b < size:
+                w[i, b] = hi - b
+            w[i] /= min(scale, size - lo)
+    else:  # INTER_LINEAR with half-pixel centres (cv2 computes the position in float32)
+        for i in range(out):
+            f = float(np.float32((i + 0.5) * scale - 0.5))
+            s0 = int(np.floor(f))
+            f -= s0
+            if s0 < 0:
+                s0, f = 0, 0.0
+            if s0 >= size - 1:
+                s0, f = size - 1, 0.0
+            w[i, s0] += 1.0 - f
+            if f:
+                w[i, s0 + 1] += f
+    full = np.zeros((out, n_src), np.float64)
+    np.add.at(full, (slice(None), np.clip(np.arange(start, start + size), 0, n_src - 1)), w)
+    return full
+
+
 def window_rects(rects: np.ndarray, window: tuple[int, int, int], out: int) -> np.ndarray:
     """Rectangles [G,5] from source pixels to the resized window's pixels."""
     top, left, size = window
@@ -62,6 +101,23 @@ def window_rects(rects: np.ndarray, window: tuple[int, int, int], out: int) -> n
     r[:, 1] = (r[:, 1] + 0.5 - left) * s - 0.5
     r[:, 3:5] *= s
     return r
+
+
+def unwindow_rects(rects: Any, window: tuple[int, int, int], out: int) -> Any:
+    """Inverse of ``window_rects``: rectangles [..., 5] from window pixels to source pixels (np or jnp)."""
+    top, left, size = window
+    s = out / size
+    row = (rects[..., 0] + 0.5) / s - 0.5 + top
+    col = (rects[..., 1] + 0.5) / s - 0.5 + left
+    xp = np if isinstance(rects, np.ndarray) else _jnp()
+    return xp.stack([row, col, rects[..., 2], rects[..., 3] / s, rects[..., 4] / s], axis=-1)
+
+
+def _jnp() -> Any:
+    """jax.numpy, imported on use (the data pipeline itself does not need jax)."""
+    import jax.numpy as jnp
+
+    return jnp
 
 
 def rot90_image(img: np.ndarray, k: int) -> np.ndarray:

@@ -1,0 +1,188 @@
+"""``python -m hrg_jax.predict MODEL --depth d.tiff [--rgb r.png] [--intrinsics fx,fy,cx,cy] --out g.json``.
+
+Ranked grasps of one image or a folder of images (JSON, docs/PREDICT.md), optional figures,
+and ``--export DIR``: the whole image-to-grasps function as a jax.export program.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("hrg_jax.predict")
+DEPTH_PATTERN = "*.tif*,*.npy"
+RGB_PATTERN = "*.png,*.jpg"
+
+
+def read_image(path: Path, kind: str, depth_scale: float = 0.001) -> np.ndarray:
+    """Depth (float metres; integer images x depth_scale) or RGB uint8 from TIFF, PNG, JPG or NPY."""
+    import cv2
+
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such {kind} file")
+    img = np.load(path) if path.suffix == ".npy" else cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"{path}: unreadable {kind} image (expected TIFF, PNG, JPG or NPY)")
+    if kind == "rgb":
+        if path.suffix != ".npy" and img.ndim == 3:
+            img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
+        return img
+    if img.ndim == 3 and path.suffix != ".npy":
+        raise ValueError(f"{path}: depth has {img.shape[2]} channels, expected a single-channel image")
+    if img.dtype.kind in "ui":  # 16-bit PNG/TIFF sensor depth: millimetres by default
+        img = img.astype(np.float32) * np.float32(depth_scale)
+    return img
+
+
+def list_inputs(path: Path, patterns: str) -> list[Path]:
+    """One file, or the sorted files of a folder that match any comma-separated glob pattern."""
+    if not path.is_dir():
+        return [path]
+    files = sorted({p for pat in patterns.split(",") for p in path.glob(pat.strip()) if p.is_file()})
+    if not files:
+        raise FileNotFoundError(f"{path}: no files matching {patterns!r}")
+    return files
+
+
+def parse_intrinsics(text: str | None) -> tuple[float, ...] | None:
+    """'fx,fy,cx,cy' -> 4 floats, with a clear error."""
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise SystemExit(f"--intrinsics: expected 4 numbers fx,fy,cx,cy, got {text!r}")
+    if len(vals) != 4:
+        raise SystemExit(f"--intrinsics: expected 4 values fx,fy,cx,cy, got {len(vals)} ({text!r})")
+    return vals
+
+
+def save_figure(path: Path, image: np.ndarray, grasps: list, maps: dict[str, np.ndarray], title: str) -> None:
+    """Input image with the ranked rectangles (best in red) beside the Q, angle and width maps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hrg_jax.grasp import rect_to_corners
+
+    fig, axes = plt.subplots(1, 4, figsize=(15, 4))
+    if image.ndim == 3:
+        axes[0].imshow(image)
+    else:  # depth: contrast from the 2nd-98th percentile of valid pixels
+        lo, hi = np.nanpercentile(image, [2, 98]) if np.isfinite(image).any() else (0.0, 1.0)
+        axes[0].imshow(image, cmap="gray_r", vmin=lo, vmax=max(hi, lo + 1e-6))
+    for i, g in reversed(list(enumerate(grasps))):
+        c = rect_to_corners(np.array([g.row, g.col, g.angle, g.opening, g.jaw], np.float64))
+        ring = np.concatenate([c, c[:1]])
+        colour, lw = ("red", 1.6) if i == 0 else ("orange", 0.8)
+        axes[0].plot(ring[:, 1], ring[:, 0], color=colour, lw=lw)
+        for jaw in (ring[1:3], ring[3:5]):
+            axes[0].plot(jaw[:, 1], jaw[:, 0], color=colour, lw=2 * lw)
+    axes[0].set_title(title)
+    axes[1].imshow(maps["map_pos"], cmap="jet", vmin=0, vmax=1)
+    axes[1].set_title("Q (network pixels)")
+    axes[2].imshow(np.arctan2(maps["map_sin"], maps["map_cos"]) / 2, cmap="hsv", vmin=-np.pi / 2, vmax=np.pi / 2)
+    axes[2].set_title("angle")
+    axes[3].imshow(maps["map_width"], cmap="jet", vmin=0, vmax=1)
+    axes[3].set_title("width / width_scale")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI's flags."""
+    ap = argparse.ArgumentParser(prog="python -m hrg_jax.predict", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("model", help="exported/converted model directory or training workdir")
+    ap.add_argument("--depth", type=Path, help="depth image (TIFF/PNG/NPY, metres) or a folder of them")
+    ap.add_argument("--rgb", type=Path, help="RGB image (PNG/JPG/NPY uint8) or a folder, paired in sorted order")
+    ap.add_argument("--pattern", default=DEPTH_PATTERN, help=f"depth files in a folder (default {DEPTH_PATTERN!r})")
+    ap.add_argument("--rgb-pattern", default=RGB_PATTERN, help=f"RGB files in a folder (default {RGB_PATTERN!r})")
+    ap.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (OpenCV: cx, cy in pixel-index units)")
+    ap.add_argument("--depth-scale", type=float, default=0.001, help="metres per unit of integer depth (mm: 0.001)")
+    ap.add_argument("--top-k", type=int, default=5)
+    ap.add_argument("--threshold", type=float, default=None, help="minimum smoothed quality (default 0.2)")
+    ap.add_argument("--image-size", type=int, default=None, help="override the model's recorded input size")
+    ap.add_argument("--crop-size", type=int, default=None,
+                    help="override the recorded window (source px; 0 = the whole image's shorter side)")
+    ap.add_argument("--checkpoint", choices=("final", "latest", "best"), default="final")
+    ap.add_argument("--out", type=Path, help="grasps JSON")
+    ap.add_argument("--figure", type=Path, help="PNG (a folder when --depth is a folder)")
+    ap.add_argument("--export", type=Path, help="write the image-to-grasps program (jax.export) to this folder")
+    ap.add_argument("--shape", help="H,W of the exported program (default: the first --depth image's)")
+    ap.add_argument("--batch", type=int, default=None, help="fixed batch of the exported program (default symbolic)")
+    ap.add_argument("--platforms", default=None, help="exported program's platforms, e.g. cpu,cuda (default: this one)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """CLI entry point (also the ``hrg-predict`` console script)."""
+    from tqdm import tqdm
+
+    from hrg_jax.grasp import THRESHOLD
+    from hrg_jax.predict.exported import results
+    from hrg_jax.predict.predictor import GraspPredictor
+
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not log.handlers:  # our lines only; jax/orbax keep their own levels
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("[predict] %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+    if args.depth is None and args.export is None:
+        ap.error("give --depth (images to predict) and/or --export DIR")
+    if args.depth is not None and args.out is None and args.figure is None:
+        ap.error("give --out grasps.json and/or --figure")
+    intr = parse_intrinsics(args.intrinsics)
+    kw = {} if args.threshold is None else {"threshold": args.threshold}
+    pred = GraspPredictor.load(args.model, checkpoint=args.checkpoint, image_size=args.image_size,
+                               crop_size=args.crop_size, **kw)
+    depths = list_inputs(args.depth, args.pattern) if args.depth else []
+    rgbs = list_inputs(args.rgb, args.rgb_pattern) if args.rgb else [None] * len(depths)
+    if len(rgbs) != len(depths):
+        ap.error(f"{len(depths)} depth images but {len(rgbs)} RGB images")
+    report: dict[str, Any] = {"model": str(args.model), "model_name": pred.spec["model"],
+                              "input": pred.protocol.input, "image_size": pred.protocol.image_size,
+                              "crop_size": pred.protocol.crop_size, "threshold": kw.get("threshold", THRESHOLD),
+                              "camera_frame": "OpenCV: x right, y down, z forward (metres)",
+                              "intrinsics": dict(zip(("fx", "fy", "cx", "cy"), intr)) if intr else None,
+                              "images": []}
+    first_shape = None
+    for i, (dp, rp) in enumerate(tqdm(list(zip(depths, rgbs)), desc="predict", disable=len(depths) < 2)):
+        depth = read_image(dp, "depth", args.depth_scale)
+        rgb = read_image(rp, "rgb") if rp is not None else None
+        first_shape = first_shape or depth.shape
+        out = pred.arrays(depth, rgb, intr, args.top_k, with_maps=args.figure is not None)
+        grasps = results(out, False, intr is not None)
+        report["images"].append({"depth": str(dp), "rgb": str(rp) if rp else None, "shape": list(depth.shape),
+                                 "grasps": [{"rank": k, **g.to_dict()} for k, g in enumerate(grasps)]})
+        if args.figure is not None:
+            fig = args.figure / f"{dp.stem}.png" if args.depth.is_dir() else args.figure
+            shown = rgb if rgb is not None else np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
+            save_figure(fig, shown, grasps, {k: v[0] for k, v in out.items() if k.startswith("map_")},
+                        f"{dp.name}: {len(grasps)} grasps")
+    if args.out is not None and depths:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2) + "\n")
+        n = sum(len(im["grasps"]) for im in report["images"])
+        print(f"[predict] {len(depths)} image(s), {n} grasps -> {args.out}", flush=True)
+    if args.export is not None:
+        shape = tuple(int(v) for v in args.shape.split(",")) if args.shape else first_shape
+        if shape is None:
+            ap.error("--export needs --shape H,W or a --depth image to take the shape from")
+        platforms = tuple(args.platforms.split(",")) if args.platforms else None
+        pred.export(args.export, shape[:2], top_k=args.top_k, batch=args.batch, platforms=platforms)
+        print(f"[predict] exported image-to-grasps for {shape[0]}x{shape[1]} -> {args.export}", flush=True)
+    return report
+

@@ -1,0 +1,139 @@
+"""GraspPredictor: a model directory -> ``predictor(depth, rgb, intrinsics, top_k)`` -> ranked grasps."""
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hrg_jax import grasp as hgrasp
+from hrg_jax.predict import core, exported
+from hrg_jax.predict.exported import Grasp
+
+log = logging.getLogger("hrg_jax.predict")
+
+
+def protocol_from(spec: dict[str, Any], cfg: Any = None, *, image_size: int | None = None,
+                  crop_size: int | None = None) -> core.Protocol:
+    """The model's recorded preprocessing (model.json "preprocess", else the training config, else
+    a logged fallback), with optional overrides (crop_size 0 = the whole image's shorter side)."""
+    from hrg_jax.data.preprocess import preprocess_spec
+
+    pre = spec.get("preprocess")
+    if pre is None and cfg is not None:
+        pre = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, getattr(cfg, "crop_size", 0))
+    if pre is None:
+        size = int(spec.get("image_size", 224))
+        log.warning("model.json has no 'preprocess' record: assuming the whole image (centred square of its "
+                    "shorter side) resized to %d px; pass image_size/crop_size if the model was trained otherwise",
+                    size)
+        pre = {"input": spec.get("input", "d"), "image_size": size, "crop_size": None, "dataset": "unknown"}
+    if pre.get("crop", "center") != "center":
+        log.warning("model was trained with crop=%r; prediction uses the centred window (no labels here)",
+                    pre["crop"])
+    size = int(image_size or pre["image_size"])
+    crop = pre.get("crop_size") if crop_size is None else (int(crop_size) or None)
+    return core.Protocol(pre.get("input", spec.get("input", "d")), size, crop, pre.get("dataset", "unknown"))
+
+
+class GraspPredictor:
+    """Raw sensor images in, ranked grasps out (pixels of the input image and camera frame)."""
+
+    def __init__(self, module: Any, variables: Any, spec: dict[str, Any], protocol: core.Protocol, *,
+                 threshold: float = hgrasp.THRESHOLD, min_distance: int | None = None) -> None:
+        self.module, self.variables, self.spec, self.protocol = module, variables, dict(spec), protocol
+        self.threshold, self.min_distance = float(threshold), min_distance
+        self.width_scale = float(spec.get("width_scale", hgrasp.WIDTH_SCALE))
+        self._run = jax.jit(self._arrays_fn, static_argnames=("top_k", "with_maps"))
+
+    @classmethod
+    def load(cls, directory: str | Path, *, checkpoint: str = "final", image_size: int | None = None,
+             crop_size: int | None = None, **kwargs: Any) -> GraspPredictor:
+        """From an exported/converted model directory or a training workdir (hrg_jax.evaluate.load_model)."""
+        from hrg_jax.evaluate import load_model
+
+        spec, module, variables, cfg = load_model(directory, checkpoint)
+        protocol = protocol_from(spec, cfg, image_size=image_size, crop_size=crop_size)
+        log.info("predictor %s: %s input, window %s px -> %d px (%s protocol)", spec["model"], protocol.input,
+                 protocol.crop_size or "shorter side", protocol.image_size, protocol.dataset)
+        return cls(module, variables, spec, protocol, **kwargs)
+
+    def _arrays_fn(self, variables: Any, depth: jax.Array, rgb: jax.Array | None, intr: jax.Array, *,
+                   top_k: int, with_maps: bool = False) -> dict[str, jax.Array]:
+        apply = lambda v, x: self.module.apply(v, x, train=False)
+        return core.image_to_grasps(apply, variables, depth, rgb, intr, self.protocol, top_k=top_k,
+                                    threshold=self.threshold, min_distance=self.min_distance,
+                                    width_scale=self.width_scale, with_maps=with_maps)
+
+    def check_inputs(self, depth: Any, rgb: Any, intrinsics: Any) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """Checked batched (depth [B,H,W], rgb [B,H,W,3] or None, intrinsics [B,4]); clear errors."""
+        p = self.protocol
+        if depth is None:
+            if p.needs_depth or intrinsics is not None:
+                raise ValueError(f"depth is required (model input {p.input!r}"
+                                 f"{', intrinsics given' if intrinsics is not None else ''})")
+            r = np.asarray(rgb)
+            depth = np.ones(r.shape[:-1], np.float32)  # unused by an RGB model; no camera frame
+        d = exported.check_depth(depth)
+        if p.needs_rgb and rgb is None:
+            raise ValueError(f"the model reads RGB (input {p.input!r}): give rgb (uint8 [H, W, 3])")
+        c = exported.check_rgb(rgb, d.shape) if rgb is not None else None
+        return d, (c if p.needs_rgb else None), exported.check_intrinsics(intrinsics, d.shape[0])
+
+    def arrays(self, depth: Any, rgb: Any = None, intrinsics: Any = None, top_k: int = 5,
+               with_maps: bool = False) -> dict[str, np.ndarray]:
+        """Batched output arrays (exported.OUTPUTS, plus map_* with with_maps) as numpy."""
+        if int(top_k) < 1:
+            raise ValueError(f"top_k must be >= 1, got {top_k}")
+        d, c, k = self.check_inputs(depth, rgb, intrinsics)
+        out = self._run(self.variables, d, c, k, top_k=int(top_k), with_maps=with_maps)
+        return {n: np.asarray(v) for n, v in out.items()}
+
+    def __call__(self, depth: Any, rgb: Any = None, intrinsics: Any = None, top_k: int = 5) -> list[Grasp] | list[list[Grasp]]:
+        """Ranked grasps of one image (depth [H,W] metres) or a batch ([B,H,W]: a list per image)."""
+        out = self.arrays(depth, rgb, intrinsics, top_k)
+        batched = np.ndim(depth if depth is not None else np.asarray(rgb)[..., 0]) == 3
+        return exported.results(out, batched, intrinsics is not None)
+
+    def export(self, directory: str | Path, shape: tuple[int, int], *, top_k: int = 5,
+               batch: int | None = None, platforms: tuple[str, ...] | None = None) -> Path:
+        """Serialise image-to-grasps (preprocessing, network with its weights, decoding) with jax.export.
+
+        ``shape`` = (H, W) of the sensor images; ``batch`` None exports a symbolic batch size;
+        ``platforms`` e.g. ("cpu", "cuda") (default: this machine's backend).
+        """
+        from jax import export
+
+        h, w = (int(v) for v in shape)
+        b = export.symbolic_shape("b")[0] if batch is None else int(batch)
+        variables = self.variables
+        needs_rgb = self.protocol.needs_rgb
+
+        def fn(depth: jax.Array, *rest: jax.Array) -> tuple[jax.Array, ...]:
+            rgb, intr = (rest[0], rest[1]) if needs_rgb else (None, rest[0])
+            out = self._arrays_fn(variables, depth, rgb, intr, top_k=top_k)
+            return tuple(out[k] for k in exported.OUTPUTS)
+
+        args = [jax.ShapeDtypeStruct((b, h, w), jnp.float32)]
+        if needs_rgb:
+            args.append(jax.ShapeDtypeStruct((b, h, w, 3), jnp.uint8))
+        args.append(jax.ShapeDtypeStruct((b, 4), jnp.float32))
+        exp = export.export(jax.jit(fn), platforms=platforms)(*args)
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / "program.bin").write_bytes(exp.serialize())
+        meta = {"format": exported.FORMAT, "jax_version": jax.__version__, "shape": [h, w], "batch": batch,
+                "top_k": int(top_k), "needs_rgb": needs_rgb, "input": self.protocol.input,
+                "model": self.spec["model"], "outputs": list(exported.OUTPUTS),
+                "calling_convention_version": exp.calling_convention_version,
+                "platforms": list(exp.platforms), "threshold": self.threshold, "width_scale": self.width_scale,
+                "preprocess": {"image_size": self.protocol.image_size, "crop_size": self.protocol.crop_size,
+                               "dataset": self.protocol.dataset}}
+        (directory / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+        shutil.copyfile(exported.__file__, directory / "loader.py")
+        return directory
