@@ -5,8 +5,14 @@ workspace is centred at (0, 0). Every object is a free body resting on the table
 yaw rotation; it is made of convex parts that MJX can collide (boxes, capsules, spheres and
 convex meshes of at most 32 vertices; no cylinders or ellipsoids, which MJX cannot collide
 with boxes). Body frames sit on the table top under the object (z = TABLE_TOP_Z).
-``grasp_candidates`` gives top-down antipodal grasps for a parallel-jaw
-gripper (Franka hand, REFERENCE §8), derived from each part's geometry.
+
+Kinds: the primitives (PRIMITIVE_KINDS, with analytic grasp formulas), procedural irregular
+objects (IRREGULAR_KINDS, built in hrg_jax.shapes) and, with ``SceneConfig.mesh_dir``, user
+meshes ("mesh" draws one of the library at random, "mesh:<name>" a given one; see
+shapes.load_mesh_library). The default kinds are PRIMITIVE_KINDS + IRREGULAR_KINDS.
+``grasp_candidates`` gives top-down antipodal grasps for a parallel-jaw gripper (Franka
+hand, REFERENCE §8): analytic per primitive, from hrg_jax.labeller's ray casting for every
+other kind (or for all with ``labeller="geometric"``), then one gripper collision filter.
 """
 from __future__ import annotations
 
@@ -15,8 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 TABLE_TOP_Z: float = 0.0
-KINDS: tuple[str, ...] = ("box", "capsule_lying", "capsule_standing", "sphere", "prism",
-                          "wedge", "L", "T")
+PRIMITIVE_KINDS: tuple[str, ...] = ("box", "capsule_lying", "capsule_standing", "sphere", "prism",
+                                    "wedge", "L", "T")
+IRREGULAR_KINDS: tuple[str, ...] = ("blob", "rock", "rock_cluster", "extrusion", "mug", "bowl",
+                                    "pan", "U")
+KINDS: tuple[str, ...] = PRIMITIVE_KINDS + IRREGULAR_KINDS  # every built-in kind (the default)
+MESH_KIND = "mesh"  # in SceneConfig.kinds: a random mesh of SceneConfig.mesh_dir
 
 
 @dataclass(frozen=True)
@@ -51,6 +61,24 @@ class SceneConfig:
     clearance: float = 0.002
     grasp_spacing: float = 0.012      # between grasp centres along a face
     round_angles: int = 6             # angles per round grasp (spheres, standing capsules)
+    # Procedural irregular objects (hrg_jax.shapes).
+    irregular_half_size: tuple[float, float] = (0.015, 0.045)  # blobs, rocks, extrusions, U
+    irregular_height: tuple[float, float] = (0.02, 0.07)
+    container_radius: tuple[float, float] = (0.025, 0.05)      # mugs, bowls, pans (base, outer)
+    wall_thickness: tuple[float, float] = (0.004, 0.008)
+    # User meshes (shapes.load_mesh_library): kinds "mesh" / "mesh:<name>".
+    mesh_dir: str | None = None
+    mesh_size: tuple[float, float] = (0.04, 0.10)  # longest bounding-box side of a mesh object
+    mesh_max_parts: int = 8
+    # General grasp labeller (hrg_jax.labeller).
+    labeller: str = "auto"            # "auto": analytic for primitives; "geometric": all kinds
+    label_friction: float = 0.5       # antipodal: contact line within atan(mu) of each normal
+    label_yaws: int = 12              # opening directions over a half turn
+    label_spacing: float = 0.004      # between parallel opening lines
+    label_level_step: float = 0.004   # between the heights tried
+    min_contact_height: float = 0.003  # material above and below the grasp height at a contact
+    jaw_support_tol: float = 0.004    # contact depth change across the jaw
+    label_alt_levels: int = 3         # shallower heights tried when the preferred one collides
 
 
 @dataclass(frozen=True)
@@ -62,6 +90,18 @@ class Part:
     pos: tuple[float, float, float]
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     vertices: np.ndarray | None = None  # [V, 3] (mesh only, part frame), V <= 32
+
+    def __eq__(self, other: object) -> bool:
+        """Field-wise equality, vertex arrays compared by value."""
+        if not isinstance(other, Part):
+            return NotImplemented
+        same_v = (self.vertices is None and other.vertices is None) or (
+            self.vertices is not None and other.vertices is not None
+            and np.array_equal(self.vertices, other.vertices))
+        fields = lambda q: (q.type, q.size, q.pos, q.quat)  # noqa: E731
+        return fields(self) == fields(other) and same_v
+
+    __hash__ = None  # mutable vertex arrays: not hashable
 
 
 @dataclass(frozen=True)
@@ -145,7 +185,11 @@ def _make_object(kind: str, rng: np.random.Generator, c: SceneConfig) -> tuple[t
             p1 = Part("box", (a1 / 2, t / 2, hz), (0.0, a2 / 2 - t / 2, hz))
             p2 = Part("box", (t / 2, a2 / 2, hz), (0.0, 0.0, hz))
         return (a1, a2, t, 2 * hz), (p1, p2), 2 * hz
-    raise ValueError(f"unknown object kind {kind!r}; expected one of {KINDS}")
+    if kind in IRREGULAR_KINDS or kind.startswith(MESH_KIND + ":"):
+        from hrg_jax import shapes  # size, parts and height documented per builder there
+
+        return shapes.make_object(kind, rng, c)
+    raise ValueError(f"unknown object kind {kind!r}; expected one of {KINDS} or 'mesh:<name>'")
 
 
 def _footprint_radius(parts: tuple[Part, ...]) -> float:
@@ -171,11 +215,20 @@ def is_clear(xy, radius: float, others, min_gap: float) -> bool:
 def sample_scene(rng: np.random.Generator, config: SceneConfig = SceneConfig()) -> Scene:
     """Random scene of min..max objects resting on the table, bounding circles disjoint."""
     c = config
+    bad = [k for k in c.kinds if k not in KINDS and k != MESH_KIND and not k.startswith(MESH_KIND + ":")]
+    if bad or not c.kinds:
+        raise ValueError(f"SceneConfig.kinds: {bad or 'empty'}; expected kinds of {KINDS}, "
+                         f"'{MESH_KIND}' or '{MESH_KIND}:<name>'")
     n = int(rng.integers(c.min_objects, c.max_objects + 1))
     weights = None if c.kind_weights is None else np.asarray(c.kind_weights) / np.sum(c.kind_weights)
     objects: list[ObjectSpec] = []
     for _ in range(n):
         kind = str(rng.choice(list(c.kinds), p=weights))
+        if kind == MESH_KIND:  # one of the library's meshes (a draw only for this kind)
+            from hrg_jax import shapes
+
+            names = shapes.library_names(c)
+            kind = f"{MESH_KIND}:{names[int(rng.integers(len(names)))]}"
         size, parts, height = _make_object(kind, rng, c)
         radius = _footprint_radius(parts)
         yaw = float(rng.uniform(-np.pi, np.pi))
@@ -275,22 +328,12 @@ _HULL_CACHE: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _hull_planes_uncached(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Brute-force hull faces: planes through vertex triples with every vertex on one side."""
-    normals, offsets = [], []
-    n = len(v)
-    for i in range(n):
-        for j in range(i + 1, n):
-            for k in range(j + 1, n):
-                nrm = np.cross(v[j] - v[i], v[k] - v[i])
-                if np.linalg.norm(nrm) < 1e-12:
-                    continue
-                nrm = nrm / np.linalg.norm(nrm)
-                d = v @ nrm - nrm @ v[i]
-                if np.all(d <= 1e-9) or np.all(d >= -1e-9):
-                    s = 1.0 if np.all(d <= 1e-9) else -1.0
-                    normals.append(s * nrm)
-                    offsets.append(s * nrm @ v[i])
-    return np.array(normals), np.array(offsets)
+    """Hull faces from qhull, one plane per distinct facet: outward normals [F,3], offsets [F]."""
+    from scipy.spatial import ConvexHull
+
+    eq = ConvexHull(v).equations                     # rows (n, d): n @ x + d <= 0 inside
+    eq = np.unique(np.round(eq, 12), axis=0)          # coplanar triangles share one plane
+    return eq[:, :3], -eq[:, 3]
 
 
 def _inside(part: Part, pts: np.ndarray) -> np.ndarray:
@@ -436,6 +479,78 @@ def _wrap_half_pi(a: np.ndarray) -> np.ndarray:
     return (a + np.pi / 2) % np.pi - np.pi / 2
 
 
+def _object_rows(o: ObjectSpec, c: SceneConfig) -> np.ndarray:
+    """Object-frame grasp rows (x, y, z, yaw, opening, jaw, line, position, rank) of one object:
+    analytic for primitives (each its own line, rank 0) or from hrg_jax.labeller."""
+    if c.labeller not in ("auto", "geometric"):
+        raise ValueError(f"SceneConfig.labeller must be 'auto' or 'geometric', got {c.labeller!r}")
+    if c.labeller == "auto" and o.kind in PRIMITIVE_KINDS:
+        rows = np.array(_local_grasps(o, c), dtype=np.float64).reshape(-1, 6)
+        rows = rows[rows[:, 4] <= c.gripper_max_opening - c.opening_margin]
+        return np.c_[rows, np.arange(len(rows)), np.zeros((len(rows), 2))]
+    from hrg_jax import labeller
+
+    return labeller.label_object(o.parts, c)
+
+
+def object_grasps(o: ObjectSpec, c: SceneConfig) -> np.ndarray:
+    """Antipodal grasps of one object alone (before collision checks), object frame: rows
+    (x, y, z, yaw, opening, jaw), the preferred height of each only."""
+    rows = _object_rows(o, c)
+    return rows[rows[:, 8] == 0, :6]
+
+
+def _best_per_line(g: np.ndarray) -> np.ndarray:
+    """Mask keeping, per (object, line) and cluster of positions within 1 cm, the lowest rank."""
+    order = np.lexsort((g[:, 10], g[:, 9], g[:, 8], g[:, 6]))
+    s = g[order]
+    new = np.r_[True, (np.diff(s[:, 6]) != 0) | (np.diff(s[:, 8]) != 0) | (np.diff(s[:, 9]) > 0.01)]
+    cluster = np.cumsum(new) - 1
+    best = np.full(cluster[-1] + 1, np.inf)
+    np.minimum.at(best, cluster, s[:, 10])
+    first = np.zeros(len(s), bool)
+    pick = s[:, 10] == best[cluster]
+    _, idx = np.unique(cluster[pick], return_index=True)
+    first[np.nonzero(pick)[0][idx]] = True
+    keep = np.zeros(len(g), bool)
+    keep[order] = first
+    return keep
+
+
+def _jaws_clear(g: np.ndarray, q: np.ndarray, own: np.ndarray, c: SceneConfig) -> np.ndarray:
+    """Whether each grasp row's open fingers, palm and the gap between the fingers are free of
+    the scene's shell points q [P,3] (owner object own [P]); points that cannot be in any of
+    these regions (too far or too low for a whole object's grasps) are dropped first."""
+    cl, ft, half_open = c.clearance, c.finger_thickness, c.gripper_max_opening / 2
+    ok = np.ones(len(g), bool)
+    r_fingers = np.hypot(half_open + ft + cl, max(c.jaw_sizes, default=0.0) / 2 + cl) + 1e-6
+    r_palm = np.hypot(c.hand_half_extent[0] + cl, c.hand_half_extent[1] + cl) + 1e-6
+    for i in np.unique(g[:, 6]):
+        sel = np.nonzero(g[:, 6] == i)[0]
+        gi = g[sel]
+        lo, hi, z0 = gi[:, :2].min(0), gi[:, :2].max(0), gi[:, 2].min()
+        near = lambda r: np.all((q[:, :2] >= lo - r) & (q[:, :2] <= hi + r), axis=1)  # noqa: E731
+        keep = ((near(r_fingers) & (q[:, 2] >= z0 - c.finger_tip_below - cl - 1e-6))
+                | (near(r_palm) & (q[:, 2] >= z0 + c.finger_length - c.finger_tip_below - cl - 1e-6)))
+        qs, os_ = q[keep], own[keep]
+        for k0 in range(0, len(gi), 256):  # bounded [G,P] temporaries
+            gk = gi[k0:k0 + 256]
+            rel = qs[None, :, :] - gk[:, None, :3]                                    # [G,P,3]
+            a = rel[..., 0] * np.cos(gk[:, 3:4]) + rel[..., 1] * np.sin(gk[:, 3:4])   # along opening
+            b = -rel[..., 0] * np.sin(gk[:, 3:4]) + rel[..., 1] * np.cos(gk[:, 3:4])  # along jaw
+            h = rel[..., 2]
+            below = h >= -c.finger_tip_below - cl
+            in_jaw = np.abs(b) <= gk[:, 5:6] / 2 + cl
+            finger = in_jaw & below & (np.abs(np.abs(a) - half_open - ft / 2) <= ft / 2 + cl)
+            palm = ((np.abs(a) <= c.hand_half_extent[0] + cl) & (np.abs(b) <= c.hand_half_extent[1] + cl)
+                    & (h >= c.finger_length - c.finger_tip_below - cl))
+            # Nothing may lie between the open fingers except the grasped object within its opening.
+            beyond_faces = (os_[None, :] != gk[:, 6:7]) | (np.abs(a) > gk[:, 4:5] / 2 + cl)
+            between = in_jaw & below & (np.abs(a) <= half_open) & beyond_faces
+            ok[sel[k0:k0 + 256]] = ~np.any(finger | palm | between, axis=1)
+    return ok
+
+
 def grasp_candidates(scene: Scene, spacing: float = 0.004) -> GraspSet:
     """Antipodal top-down grasps of every object whose open jaws and palm hit nothing."""
     c = scene.config
@@ -446,31 +561,20 @@ def grasp_candidates(scene: Scene, spacing: float = 0.004) -> GraspSet:
             q = part_points(p, spacing) @ rot.T + np.asarray(o.pos)
             pts.append(q)
             owner.append(np.full(len(q), i))
-        for x, y, z, yaw, opening, jaw in _local_grasps(o, c):
-            if opening > c.gripper_max_opening - c.opening_margin:
-                continue  # wider than the gripper can open
-            xy = rot[:2, :2] @ np.array([x, y]) + np.asarray(o.pos[:2])
-            rows.append((xy[0], xy[1], o.pos[2] + z, o.yaw + yaw, opening, jaw, i, o.height))
+        local = _object_rows(o, c)
+        if len(local):
+            xy = local[:, :2] @ rot[:2, :2].T + np.asarray(o.pos[:2])
+            n = len(local)
+            rows.append(np.c_[xy, o.pos[2] + local[:, 2], o.yaw + local[:, 3], local[:, 4:6],
+                              np.full(n, i), np.full(n, o.height), local[:, 6:9]])
     if not rows:
         e = np.zeros((0,))
         return GraspSet(np.zeros((0, 3)), e, e, e, e.astype(np.int32), e)
-    g = np.array(rows)
-    q, own = np.concatenate(pts), np.concatenate(owner)
-    rel = q[None, :, :] - g[:, None, :3]                                    # [G,P,3]
-    a = rel[..., 0] * np.cos(g[:, 3:4]) + rel[..., 1] * np.sin(g[:, 3:4])   # along opening
-    b = -rel[..., 0] * np.sin(g[:, 3:4]) + rel[..., 1] * np.cos(g[:, 3:4])  # along jaw
-    h = rel[..., 2]
-    cl, ft, half_open = c.clearance, c.finger_thickness, c.gripper_max_opening / 2
-    below = h >= -c.finger_tip_below - cl
-    in_jaw = np.abs(b) <= g[:, 5:6] / 2 + cl
-    finger = in_jaw & below & (np.abs(np.abs(a) - half_open - ft / 2) <= ft / 2 + cl)
-    palm = ((np.abs(a) <= c.hand_half_extent[0] + cl) & (np.abs(b) <= c.hand_half_extent[1] + cl)
-            & (h >= c.finger_length - c.finger_tip_below - cl))
-    # Nothing may lie between the open fingers except the grasped object within its opening.
-    beyond_faces = (own[None, :] != g[:, 6:7]) | (np.abs(a) > g[:, 4:5] / 2 + cl)
-    between = in_jaw & below & (np.abs(a) <= half_open) & beyond_faces
-    ok = ~np.any(finger | palm | between, axis=1)
+    g = np.concatenate(rows)
+    ok = _jaws_clear(g, np.concatenate(pts), np.concatenate(owner), c)
     ok &= g[:, 2] - c.finger_tip_below >= TABLE_TOP_Z + c.clearance - 1e-9  # fingers above table
     g = g[ok]
+    if len(g):  # one height per grasp: the preferred one that is clear
+        g = g[_best_per_line(g)]
     return GraspSet(g[:, :3].copy(), _wrap_half_pi(g[:, 3]), g[:, 4].copy(), g[:, 5].copy(),
                     g[:, 6].astype(np.int32), g[:, 7].copy())

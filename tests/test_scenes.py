@@ -98,7 +98,9 @@ def test_grasps_are_antipodal_within_opening_and_collision_free():
             pts = np.concatenate([scenes.part_points(p, 0.002) for p in obj.parts])
             world = pts @ scenes.quat_to_mat(obj.quat).T + np.asarray(obj.pos)
             rel = world - g.center[k]
-            near = (np.abs(rel @ np.array([-o[1], o[0], 0])) < 0.003) & (np.abs(rel[:, 2]) < 0.003)
+            # (between the open fingers only: a concave object may reach the line beyond them)
+            near = ((np.abs(rel @ np.array([-o[1], o[0], 0])) < 0.003) & (np.abs(rel[:, 2]) < 0.003)
+                    & (np.abs(rel @ o) <= sc.config.gripper_max_opening / 2))
             span = rel[near] @ o
             assert near.any() and span.max() - span.min() <= g.opening[k] + 0.005
             n_checked += 1

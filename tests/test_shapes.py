@@ -1,0 +1,257 @@
+"""Irregular objects, the general grasp labeller and user meshes (hrg_jax.shapes, .labeller)."""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from hrg_jax import labeller, scenes, shapes  # noqa: E402
+
+IRREGULAR = scenes.SceneConfig(min_objects=3, max_objects=3, kinds=scenes.IRREGULAR_KINDS)
+
+
+def _lowest_top(o: scenes.ObjectSpec) -> tuple[float, float]:
+    """Lowest and highest z of an object's parts, from their exact geometry (object frame)."""
+    lo, hi = labeller._bounds(labeller.convexes(o.parts), o.parts)
+    return float(lo[2]), float(hi[2])
+
+
+def _single(kind: str, seed: int, c: scenes.SceneConfig = scenes.SceneConfig()) -> scenes.Scene:
+    size, parts, h = scenes._make_object(kind, np.random.default_rng(seed), c)
+    o = scenes.ObjectSpec(kind, size, (0.0, 0.0, scenes.TABLE_TOP_Z), 0.4, (0.5, 0.5, 0.5, 1.0), 0.8,
+                          parts, h, scenes._footprint_radius(parts))
+    return scenes.Scene((o,), c)
+
+
+@pytest.mark.parametrize("kind", scenes.IRREGULAR_KINDS)
+def test_kind_builds_within_mjx_limits_and_rests_on_the_table(kind):
+    for seed in range(3):
+        sc = _single(kind, seed)
+        o = sc.objects[0]
+        assert all(p.type in ("box", "sphere", "capsule", "mesh") for p in o.parts)
+        assert all(len(p.vertices) <= shapes.MAX_VERTICES for p in o.parts if p.type == "mesh")
+        lo, hi = _lowest_top(o)
+        assert abs(lo - scenes.TABLE_TOP_Z) < 1e-9 and abs(hi - o.height) < 1e-9
+        m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
+        assert np.all(m.mesh_vertnum <= 32) if m.nmesh else True
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        p0, q0 = d.xpos[1].copy(), d.xquat[1].copy()
+        for _ in range(150):
+            mujoco.mj_step(m, d)
+        assert np.linalg.norm(d.xpos[1] - p0) < 0.005, f"{kind} seed {seed} moved"
+        assert abs(np.dot(d.xquat[1], q0)) > np.cos(np.radians(3) / 2), f"{kind} seed {seed} tipped"
+
+
+def test_irregular_scenes_compile_and_stay_put():
+    for i in range(4):
+        sc = scenes.sample_scene(np.random.default_rng([11, i]), IRREGULAR)
+        assert all(o.kind in scenes.IRREGULAR_KINDS for o in sc.objects)
+        m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        table = m.geom("table").id
+        assert all(table in (d.contact[k].geom1, d.contact[k].geom2) for k in range(d.ncon))
+        p0 = d.xpos[1:].copy()
+        for _ in range(150):
+            mujoco.mj_step(m, d)
+        assert np.linalg.norm(d.xpos[1:] - p0, axis=1).max() < 0.005
+
+
+def _check_grasps(sc: scenes.Scene, g: scenes.GraspSet, n: int, seed: int) -> int:
+    """Check n grasps with MuJoCo alone: contacts by mj_ray with their normals, open fingers
+    and palm as static boxes that must not touch anything. Returns the number checked."""
+    c = sc.config
+    half = c.gripper_max_opening / 2
+    xml = ""
+    picks = np.random.default_rng(seed).choice(len(g), min(n, len(g)), replace=False)
+    for k in picks:
+        yaw, z = g.yaw[k], g.center[k, 2]
+        o = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        quat = f"{np.cos(yaw / 2)} 0 0 {np.sin(yaw / 2)}"
+        for s in (-1, 1):
+            p = g.center[k] + s * o * (half + c.finger_thickness / 2)
+            p[2] = z - c.finger_tip_below + c.finger_length / 2
+            xml += (f'<body name="f{k}_{s}" mocap="true" pos="{p[0]} {p[1]} {p[2]}" quat="{quat}"><geom '
+                    f'type="box" size="{c.finger_thickness / 2} {g.jaw[k] / 2} {c.finger_length / 2}" '
+                    f'material="table_mat" group="3"/></body>')
+        p = g.center[k].copy()
+        p[2] = z - c.finger_tip_below + c.finger_length + 0.1
+        xml += (f'<body name="palm{k}" mocap="true" pos="{p[0]} {p[1]} {p[2]}" quat="{quat}"><geom '
+                f'type="box" size="{c.hand_half_extent[0]} {c.hand_half_extent[1]} 0.1" '
+                f'material="table_mat" group="3"/></body>')
+    m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc, extra_worldbody=xml))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    gripper = {i for i in range(m.ngeom) if m.geom_group[i] == 3}
+    for q in range(d.ncon):
+        pair = {d.contact[q].geom1, d.contact[q].geom2}
+        assert not (pair & gripper and d.contact[q].dist < -1e-6), "open gripper touches a geom"
+    cos_cone = np.cos(np.arctan(c.label_friction))
+    visible = np.array([1, 1, 1, 0, 0, 0], np.uint8)
+    for k in picks:
+        assert g.opening[k] <= c.gripper_max_opening - c.opening_margin + 1e-9
+        assert g.center[k, 2] - c.finger_tip_below >= scenes.TABLE_TOP_Z + c.clearance - 1e-9
+        o = np.array([np.cos(g.yaw[k]), np.sin(g.yaw[k]), 0.0])
+        for s in (-1, 1):  # from each open fingertip inwards: the first hit is the contact
+            gid, nrm = np.array([-1], np.int32), np.zeros(3)
+            dist = mujoco.mj_ray(m, d, g.center[k] + s * half * o, -s * o, visible, 1, -1, gid, nrm)
+            assert dist >= 0 and m.geom_bodyid[gid[0]] == g.obj[k] + 1
+            assert abs((half - dist) - g.opening[k] / 2) < 2e-4, "contact not at the stated opening"
+            assert s * nrm @ o >= cos_cone - 1e-6, "contact outside the friction cone"
+    return len(picks)
+
+
+def test_irregular_labels_are_antipodal_clear_and_deterministic():
+    checked, objects_with_grasps = 0, 0
+    for i in range(5):
+        sc = scenes.sample_scene(np.random.default_rng([12, i]), IRREGULAR)
+        g = scenes.grasp_candidates(sc)
+        g2 = scenes.grasp_candidates(sc)
+        for f in ("center", "yaw", "opening", "jaw", "obj"):
+            np.testing.assert_array_equal(getattr(g, f), getattr(g2, f))
+        np.testing.assert_allclose(g.height, sc.heights[g.obj])
+        objects_with_grasps += len(set(g.obj.tolist()))
+        if len(g):
+            checked += _check_grasps(sc, g, 6, i)
+    assert checked >= 20 and objects_with_grasps >= 8
+
+
+def test_each_kind_gets_valid_labels():
+    for kind in scenes.IRREGULAR_KINDS:
+        n = 0
+        for seed in range(4):
+            sc = _single(kind, seed)
+            g = scenes.grasp_candidates(sc)
+            if len(g):
+                n += _check_grasps(sc, g, 3, seed)
+        assert n > 0, f"no {kind} got a grasp in 4 draws"
+
+
+def test_geometric_labels_agree_with_analytic_boxes():
+    matched, total = 0, 0
+    for seed in range(6):
+        sc_a = _single("box", seed)
+        sc_g = dataclasses.replace(sc_a, config=dataclasses.replace(sc_a.config, labeller="geometric"))
+        a, g = scenes.grasp_candidates(sc_a), scenes.grasp_candidates(sc_g)
+        hx, hy, _ = sc_a.objects[0].size
+        cone = np.arctan(sc_a.config.label_friction)
+        for k in range(len(g)):  # every geometric grasp: a face pair within the cone, its opening
+            yaw_obj = (g.yaw[k] - sc_a.objects[0].yaw + np.pi / 2) % np.pi - np.pi / 2
+            across_x = abs(yaw_obj) <= cone
+            off = abs(yaw_obj) if across_x else abs(abs(yaw_obj) - np.pi / 2)
+            assert off <= cone + 1e-9
+            np.testing.assert_allclose(g.opening[k], 2 * (hx if across_x else hy) / np.cos(off), atol=1e-9)
+        for k in range(len(a)):  # every analytic grasp has a geometric one: yaw, opening, jaw, place
+            same = ((np.abs(np.sin(g.yaw - a.yaw[k])) < 1e-9) & (np.abs(g.opening - a.opening[k]) < 1e-9)
+                    & (g.jaw == a.jaw[k]))
+            near = np.linalg.norm(g.center[:, :2] - a.center[k, :2], axis=1) <= 0.0025
+            dz = np.abs(g.center[:, 2] - a.center[k, 2]) <= sc_a.config.label_level_step / 2 + 1e-9
+            matched += bool(np.any(same & near & dz))
+            total += 1
+    assert total > 20 and matched / total >= 0.9, f"{matched}/{total} analytic box grasps matched"
+
+
+def test_default_kinds_include_irregular_and_primitive_draws_are_unchanged():
+    assert scenes.SceneConfig().kinds == scenes.PRIMITIVE_KINDS + scenes.IRREGULAR_KINDS
+    prim = scenes.SceneConfig(kinds=scenes.PRIMITIVE_KINDS)
+    sc = scenes.sample_scene(np.random.default_rng([3, 0]), prim)
+    assert all(o.kind in scenes.PRIMITIVE_KINDS for o in sc.objects)
+    with pytest.raises(ValueError, match="teapot"):
+        scenes.sample_scene(np.random.default_rng(0), scenes.SceneConfig(kinds=("teapot",)))
+
+
+def test_five_object_scene_labels_fast():
+    cfg = scenes.SceneConfig(min_objects=5, max_objects=5)
+    scs = [scenes.sample_scene(np.random.default_rng([13, i]), cfg) for i in range(4)]
+    t0 = time.perf_counter()
+    for sc in scs:
+        scenes.grasp_candidates(sc)
+    per_scene = (time.perf_counter() - t0) / len(scs)
+    assert per_scene < 1.5, f"{per_scene:.2f} s per 5-object scene"  # ~0.2 s here; loose for CI
+
+
+def _write_meshes(folder) -> None:
+    import trimesh
+
+    folder.mkdir()
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(folder / "cube.obj")
+    # an L-shaped prism (one connected, non-convex mesh) from a triangulated L polygon
+    v2 = np.array([[0, 0], [6, 0], [6, 2], [2, 2], [2, 6], [0, 6]], float) / 100
+    tris = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
+    (folder / "sub").mkdir()
+    trimesh.creation.extrude_triangulation(v2, tris, 0.03).export(folder / "sub" / "ell.stl")
+    two = trimesh.util.concatenate([trimesh.creation.box((0.02, 0.02, 0.02)),
+                                    trimesh.creation.box((0.02, 0.02, 0.02)).apply_translation((0.05, 0, 0))])
+    two.export(folder / "pair.ply")
+
+
+def test_mesh_library_round_trip(tmp_path):
+    folder = tmp_path / "meshes"
+    _write_meshes(folder)
+    lib = shapes.load_mesh_library(folder, method="components")
+    assert [a.name for a in lib] == ["cube", "pair", "sub/ell"]
+    by = {a.name: a for a in lib}
+    assert len(by["pair"].parts) == 2 and len(by["cube"].parts) == 1
+    for a in lib:
+        allv = np.concatenate(a.parts)
+        assert abs(allv[:, 2].min()) < 1e-12 and abs(np.ptp(allv, axis=0).max() - 1) < 1e-9
+        assert all(len(p) <= 32 for p in a.parts)
+    cfg = scenes.SceneConfig(min_objects=2, max_objects=3, kinds=("mesh",), mesh_dir=str(folder),
+                             mesh_size=(0.03, 0.06))
+    n_grasps, kinds = 0, set()
+    for i in range(4):
+        sc = scenes.sample_scene(np.random.default_rng([14, i]), cfg)
+        kinds |= {o.kind for o in sc.objects}
+        mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
+        g = scenes.grasp_candidates(sc)
+        n_grasps += len(g)
+        if len(g):
+            _check_grasps(sc, g, 3, i)
+    assert kinds <= {"mesh:cube", "mesh:pair", "mesh:sub/ell"} and len(kinds) >= 2
+    assert n_grasps > 0
+
+
+def test_coacd_splits_a_non_convex_mesh(tmp_path):
+    pytest.importorskip("coacd")
+    folder = tmp_path / "meshes"
+    _write_meshes(folder)
+    ell = shapes.load_mesh(folder / "sub" / "ell.stl", method="coacd")
+    assert len(ell.parts) >= 2 and all(len(p) <= 32 for p in ell.parts)
+    # the notch of the L stays empty: its corner region holds no part
+    pts = np.array([[0.8, 0.8, 0.25]])  # normalised frame: the L spans [-0.5, 0.5]^2, notch at +x+y
+    for p in ell.parts:
+        n, off = scenes._hull_planes(p)
+        assert not np.all(pts @ n.T <= off - 1e-6)
+
+
+def test_bad_mesh_files_are_named(tmp_path):
+    bad = tmp_path / "broken.obj"
+    bad.write_text("this is not an obj file\nv 1 2\n")
+    with pytest.raises(ValueError, match="broken.obj"):
+        shapes.load_mesh(bad)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no mesh files"):
+        shapes.load_mesh_library(tmp_path / "empty")
+    with pytest.raises(ValueError, match="mesh_dir"):
+        scenes.sample_scene(np.random.default_rng(0), scenes.SceneConfig(kinds=("mesh",)))
+
+
+def test_dataset_writer_round_trip_with_irregular_kinds():
+    from hrg_jax.data import synthetic
+
+    rc = synthetic.RenderConfig(size=64, rgb="raycast")
+    n = 0
+    for i in range(3):
+        s = synthetic.render_sample(5, i, rc, IRREGULAR)
+        assert all(o.kind in scenes.IRREGULAR_KINDS for o in s["scene"].objects)
+        if len(s["rects"]):
+            r, c = np.round(s["rects"][:, :2]).astype(int).T
+            assert np.all(s["mask"][r, c] == 255), "every rectangle centre sees an object"
+            assert np.all(s["rects"][:, 3] > 0) and np.all(s["rects"][:, 4] > 0)
+            n += len(s["rects"])
+    assert n > 0
