@@ -3,6 +3,7 @@
     python -m hrg_jax.ablate --preset cpu --out runs/ablate_cpu
     python -m hrg_jax.ablate --preset paper10 --dataset jacquard --data-dir /data/jacquard --out runs/p10
     python -m hrg_jax.ablate --models fcn unet hrgnet_tiny --seeds 0 1 2 --epochs 5 --out runs/mine
+    python -m hrg_jax.ablate --preset realism --real cornell=DIR --real jacquard=DIR --out runs/realism
 
 Every arm trains with the same data, seeds, budget and evaluation; each run lives in its own
 workdir under OUT/runs (so an interrupted grid resumes where it stopped and finished runs are
@@ -30,6 +31,7 @@ class Arm:
     label: str
     model: str
     overrides: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)  # TrainConfig fields of this arm (data arms)
 
 
 @dataclass
@@ -40,6 +42,9 @@ class GridSpec:
     inputs: list[str]
     seeds: list[int]
     base: dict[str, Any]  # TrainConfig fields shared by every run
+    # Real datasets every run is also evaluated on: name -> (dataset kind, folder), e.g. the
+    # real Cornell and Jacquard samples (``--real cornell=DIR``); split "all", defaults only.
+    real: dict[str, tuple[str, str]] = field(default_factory=dict)
 
 
 # Small widths so that every arm of the CPU grid trains in a few minutes on 2 cores.
@@ -57,12 +62,29 @@ _PAPER_ARMS = [
     Arm("HRG-Net (no fusion)", "hrgnet_w48", {"layer_fusion": False}),
 ]
 
+# Which realism of the built-in data matters on real images (docs/DATA.md): each arm turns one
+# randomisation off; "none" turns all three off. Same model, budget and seeds everywhere.
+_REALISM_ARMS = [
+    Arm("everything", "hrgnet_tiny"),
+    Arm("no camera tilt", "hrgnet_tiny", config={"synthetic_tilt_max": 0.0}),
+    Arm("no sensor noise", "hrgnet_tiny", config={"synthetic_depth": "perfect"}),
+    Arm("primitives only", "hrgnet_tiny", config={"synthetic_kinds": "primitives"}),
+    Arm("none of the three", "hrgnet_tiny", config={"synthetic_tilt_max": 0.0, "synthetic_depth": "perfect",
+                                                    "synthetic_kinds": "primitives"}),
+]
+
 PRESETS: dict[str, GridSpec] = {
     # The quick preset's data and optimiser (hrg_jax/config.py), a shorter budget, 3 seeds.
     "cpu": GridSpec(_CPU_ARMS, ["d"], [0, 1, 2], dict(
         image_size=96, batch_size=16, epochs=8, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
         synthetic_height_max=0.55, eval_every=1)),
+    # Domain randomisation: the quick preset's data and optimiser, 1200 scenes, 10 epochs, 2 seeds;
+    # give the real samples with --real cornell=DIR --real jacquard=DIR.
+    "realism": GridSpec(_REALISM_ARMS, ["d"], [0, 1], dict(
+        image_size=96, batch_size=16, epochs=10, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
+        synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
+        synthetic_height_max=0.55, eval_every=5)),
     # The paper's comparison: 10 epochs at 224 (§III-E, Fig. 4d), for a machine with a GPU.
     "paper10": GridSpec(_PAPER_ARMS, ["rgbd"], [0, 1, 2], dict(image_size=224, batch_size=32, epochs=10)),
 }
@@ -76,7 +98,7 @@ def run_configs(spec: GridSpec, out: Path) -> list[tuple[Arm, TrainConfig]]:
             for seed in spec.seeds:
                 name = f"{_slug(arm.label)}__{mode}__seed{seed}"
                 overrides = {k: v for k, v in arm.overrides.items() if k != "layer_fusion"}
-                fields = dict(spec.base)
+                fields = {**spec.base, **arm.config}
                 if fields.get("dataset", "synthetic") == "synthetic" and not fields.get("data_dir"):
                     fields["data_dir"] = str(out / "data")  # one generated set for every run
                 cfg = TrainConfig(**{**fields, "model": arm.model, "input": mode, "seed": seed,
@@ -113,12 +135,20 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
             evaluate_run(args)
         elif not quiet:
             print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}: done, skipped")
+        real = {}
+        for name, (kind, folder) in spec.real.items():
+            real_out = workdir / f"real_{name}"
+            if not (real_out / "results.json").is_file():
+                evaluate_run(build_parser().parse_args([str(workdir), "--dataset", kind, "--data-dir", folder,
+                                                        "--split", "all", "--top-n", str(cfg.top_n),
+                                                        "--batch-size", str(cfg.batch_size), "--out", str(real_out)]))
+            real[f"real_{name}"] = json.loads((real_out / "results.json").read_text())["accuracy"]
         r = json.loads(results.read_text())
         rows.append({"arm": arm.label, "model": cfg.model, "input": cfg.input, "seed": cfg.seed,
                      "layer_fusion": cfg.layer_fusion if cfg.model.startswith("hrgnet") else "",
                      "accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
                      "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
-                     "params": _params(cfg), "workdir": str(workdir)})
+                     "params": _params(cfg), **real, "workdir": str(workdir)})
     write_outputs(rows, spec, out)
     return rows
 
@@ -137,9 +167,13 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for (arm, mode), rs in groups.items():
         acc = [r["accuracy"] for r in rs]
-        out.append({"arm": arm, "input": mode, "n": len(rs), "mean": statistics.fmean(acc),
-                    "std": statistics.stdev(acc) if len(acc) > 1 else 0.0, "min": min(acc), "max": max(acc),
-                    "params": rs[0]["params"], "n_images": rs[0]["n_images"]})
+        row = {"arm": arm, "input": mode, "n": len(rs), "mean": statistics.fmean(acc),
+               "std": statistics.stdev(acc) if len(acc) > 1 else 0.0, "min": min(acc), "max": max(acc),
+               "params": rs[0]["params"], "n_images": rs[0]["n_images"]}
+        for key in (k for k in rs[0] if k.startswith("real_")):
+            vals = [r[key] for r in rs]
+            row[key] = (statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0)
+        out.append(row)
     return out
 
 
@@ -151,14 +185,20 @@ def write_outputs(rows: list[dict[str, Any]], spec: GridSpec, out: Path) -> None
         w.writerows(rows)
     summary = summarise(rows)
     budget = ", ".join(f"{k}={v}" for k, v in sorted(spec.base.items()))
-    lines = ["| arm | input | params | accuracy (mean ± std) | min | max | seeds |", "|---|---|---:|---|---:|---:|---:|"]
+    real = [k for k in summary[0] if k.startswith("real_")]
+    lines = ["| arm | input | params | accuracy (mean ± std) | min | max | seeds |"
+             + "".join(f" {k[5:]} (real, mean ± std) |" for k in real),
+             "|---|---|---:|---|---:|---:|---:|" + "---|" * len(real)]
     for s in summary:
         lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | {100 * s['mean']:.1f} ± {100 * s['std']:.1f} % "
-                     f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} |")
+                     f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} |"
+                     + "".join(f" {100 * s[k][0]:.1f} ± {100 * s[k][1]:.1f} % |" for k in real))
     text = ("# Ablation results\n\n" + "\n".join(lines) + "\n\n"
             f"Top-1 accuracy of the final model (no best-epoch selection) on the same unaugmented held-out "
             f"split of {summary[0]['n_images']} images, exact rectangle metric. Budget shared by every run: "
-            f"{budget}.\n")
+            f"{budget}."
+            + (f" Real columns: the same final models on {', '.join(f'{k}={v[1]}' for k, v in spec.real.items())} "
+               "(split all, the model's recorded pixel scale matched, exact metric)." if real else "") + "\n")
     (out / "results.md").write_text(text)
     plot(rows, summary, out)
 
@@ -221,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     for name, kind in (("epochs", int), ("image_size", int), ("batch_size", int), ("lr", float),
                        ("max_steps", int), ("synthetic_num", int), ("dataset", str), ("data_dir", str)):
         ap.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
+    ap.add_argument("--real", action="append", default=[], metavar="NAME=DIR",
+                    help="also evaluate every run on a real dataset folder (NAME cornell or jacquard), "
+                         "e.g. --real cornell=../shared/data/cornell_samples")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -245,6 +288,11 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
     for name in ("epochs", "image_size", "batch_size", "lr", "max_steps", "synthetic_num", "dataset", "data_dir"):
         if getattr(args, name) is not None:
             spec.base[name] = getattr(args, name)
+    for item in args.real:
+        name, sep, folder = item.partition("=")
+        if not sep or name not in ("cornell", "jacquard"):
+            raise SystemExit(f"--real {item!r}: expected cornell=DIR or jacquard=DIR")
+        spec.real[name] = (name, folder)
     return spec
 
 

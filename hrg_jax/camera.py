@@ -82,6 +82,27 @@ def topdown_camera(pos_xyz: Any, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarr
     return np.asarray(pos_xyz, dtype=np.float64).reshape(3), yaw_rotation(yaw)
 
 
+def look_at_camera(target: Any, distance: float, tilt: float = 0.0, azimuth: float = 0.0,
+                   roll: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of a camera aimed at ``target`` from ``distance`` m, ``tilt`` rad off the vertical.
+
+    The camera sits above the target, leaning towards ``azimuth`` (world angle about z of the
+    horizontal direction from the target to the camera), and is turned by ``roll`` about its
+    optical axis. With tilt 0 it is ``topdown_camera(target + distance * z, roll + azimuth + pi/2)``;
+    with tilt > 0 the image rows grow towards the camera (the table recedes towards the top).
+    Returns (position [3], rotation [3,3] camera->world; columns are the camera axes).
+    """
+    target = np.asarray(target, dtype=np.float64).reshape(3)
+    back = np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)])
+    side = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])  # horizontal, perpendicular to x0
+    x0 = np.cross(back, side)
+    x0 = x0 / np.linalg.norm(x0)
+    y0 = np.cross(back, x0)
+    x = np.cos(roll) * x0 + np.sin(roll) * y0
+    y = -np.sin(roll) * x0 + np.cos(roll) * y0
+    return target + distance * back, np.stack([x, y, back], axis=1)
+
+
 def mujoco_xyaxes(cam_rot: np.ndarray) -> str:
     """The ``xyaxes`` attribute string of a MuJoCo <camera> with this orientation."""
     r = np.asarray(cam_rot)

@@ -67,6 +67,12 @@ class TrainConfig:
     synthetic_rgb: str = "auto"  # auto (MuJoCo's GL renderer if it works) | gl | raycast (fast, no GL)
     synthetic_height_min: float = 0.35  # camera height above the table (m): near ...
     synthetic_height_max: float = 1.0  # ... and far views (the paper's key scenario)
+    synthetic_tilt_max: float = 60.0  # camera tilt off the vertical, uniform in [0, max] degrees
+    synthetic_depth: str = "noisy"  # noisy (the sensor model, docs/DATA.md) | perfect
+    # Object kinds: all (primitives + irregular) | primitives | irregular | meshes (only those of
+    # --synthetic-meshes) | a comma list of kinds (hrg_jax.scenes.KINDS, "mesh", "mesh:NAME").
+    synthetic_kinds: str = "all"
+    synthetic_meshes: str | None = None  # a folder of OBJ/STL/PLY meshes (e.g. YCB, EGAD) to add
     num_workers: int = 2
     max_grasps: int = 64
     top_n: int = 5
@@ -82,7 +88,8 @@ class TrainConfig:
         choices = {"dataset": ("synthetic", "jacquard", "cornell"), "input": ("d", "rgb", "rgbd"),
                    "loss": ("mse", "smooth_l1"), "split": ("image", "object"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
-                   "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine")}
+                   "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine"),
+                   "synthetic_depth": ("noisy", "perfect")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')}: {getattr(self, name)!r} is not one of {allowed}")
@@ -93,6 +100,12 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if not 0 < self.synthetic_height_min < self.synthetic_height_max:
             raise ValueError("--synthetic-height-min/max: need 0 < min < max (metres above the table)")
+        if self.dataset == "synthetic":
+            from hrg_jax.pipeline import scene_kinds
+
+            scene_kinds(self.synthetic_kinds, self.synthetic_meshes)  # raises naming a bad kind
+        if not 0 <= self.synthetic_tilt_max < 80:
+            raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.crop_size < 0:
             raise ValueError(f"--crop-size must be >= 0 (0: the dataset's protocol), got {self.crop_size}")
         if not 0 <= self.fold < 5:

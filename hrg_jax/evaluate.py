@@ -20,7 +20,7 @@ import numpy as np
 
 from hrg_jax import models
 from hrg_jax.config import TrainConfig, load_config
-from hrg_jax.data.preprocess import protocol_crop_size
+from hrg_jax.data.preprocess import matched_crop_size, protocol_crop_size
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
@@ -57,6 +57,8 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
         variables["batch_stats"] = tree["batch_stats"]
     spec = {"model": cfg.model, "input_channels": channels, "input": cfg.input,
             "overrides": cfg.model_kwargs(), "step": int(step), "source": f"{sub} checkpoint"}
+    if (path / "model.json").is_file():  # the run's recorded input protocol and pixel scale
+        spec["preprocess"] = models.read_spec(path).get("preprocess")
     return spec, module, variables, cfg
 
 
@@ -176,6 +178,15 @@ def _eval_config(cfg: TrainConfig | None, spec: dict[str, Any], args: argparse.N
                                              "crop_size") if getattr(args, k, None) is not None}
     if args.skip_bad:
         changes["skip_bad"] = True
+    dataset = changes.get("dataset", base.dataset)
+    if dataset != pre.get("dataset", base.dataset) and "crop_size" not in changes:
+        # A model trained on other data (built-in): feed it real images at its own pixel scale.
+        size = changes.get("image_size", base.image_size)
+        matched = matched_crop_size(dataset, size, pre.get("m_per_px"))
+        if matched:
+            print(f"[evaluate] {dataset}: a {matched} px window resized to {size} px matches the model's "
+                  f"training scale ({1000 * pre['m_per_px']:.2f} mm/px); --crop-size overrides", flush=True)
+            changes["crop_size"] = matched
     if args.cornell_split is not None:
         changes["split"] = args.cornell_split
     if cfg is None and "dataset" not in changes:

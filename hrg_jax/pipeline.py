@@ -22,17 +22,42 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
     if cfg.data_dir and (Path(cfg.data_dir) / "synthetic.json").is_file():
         return Path(cfg.data_dir)
     root = Path(cfg.data_dir) if cfg.data_dir else workdir / "data"
+    kinds = scene_kinds(cfg.synthetic_kinds, cfg.synthetic_meshes)
     render = synthetic.RenderConfig(size=cfg.synthetic_size, rgb=cfg.synthetic_rgb,
-                                    height=(cfg.synthetic_height_min, cfg.synthetic_height_max))
-    sc = scenes.SceneConfig(max_objects=cfg.synthetic_objects)
+                                    height=(cfg.synthetic_height_min, cfg.synthetic_height_max),
+                                    tilt_deg=(0.0, cfg.synthetic_tilt_max))
+    sc = scenes.SceneConfig(max_objects=cfg.synthetic_objects, kinds=kinds, mesh_dir=cfg.synthetic_meshes)
     return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
+
+
+def scene_kinds(spec: str, mesh_dir: str | None = None) -> tuple[str, ...]:
+    """The scene generator's kinds for ``--synthetic-kinds`` (all | primitives | irregular |
+    meshes | a comma list); ``mesh_dir`` adds its meshes to the named sets."""
+    from hrg_jax import scenes
+
+    named = {"all": scenes.KINDS, "primitives": scenes.PRIMITIVE_KINDS, "irregular": scenes.IRREGULAR_KINDS,
+             "meshes": ()}
+    kinds = named[spec] if spec in named else tuple(k.strip() for k in spec.split(",") if k.strip())
+    if mesh_dir and scenes.MESH_KIND not in kinds and spec in named:
+        kinds = kinds + (scenes.MESH_KIND,)
+    bad = [k for k in kinds if k not in scenes.KINDS and k != scenes.MESH_KIND
+           and not k.startswith(scenes.MESH_KIND + ":")]
+    if bad or not kinds:
+        raise ValueError(f"--synthetic-kinds {spec!r}: {bad or 'no kinds'}; expected all, primitives, "
+                         f"irregular, meshes (with --synthetic-meshes) or a comma list of {scenes.KINDS}")
+    if any(k.startswith(scenes.MESH_KIND) for k in kinds) and not mesh_dir:
+        raise ValueError(f"--synthetic-kinds {spec!r} draws user meshes: give --synthetic-meshes DIR")
+    return kinds
 
 
 def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:
     """(train, validation) GraspDatasets of the config (REFERENCE §3 splits)."""
     data_dir = synthetic_dir(cfg, workdir) if cfg.dataset == "synthetic" else cfg.data_dir
     kind = "jacquard" if cfg.dataset == "synthetic" else cfg.dataset  # built-in data is in Jacquard format
-    return build_dataset(kind, data_dir, input_mode=cfg.input, output_size=cfg.image_size, depth=cfg.depth,
+    depth = cfg.depth
+    if cfg.dataset == "synthetic":  # the sensor model's depth is written as Jacquard's stereo depth
+        depth = "stereo" if cfg.synthetic_depth == "noisy" else "perfect"
+    return build_dataset(kind, data_dir, input_mode=cfg.input, output_size=cfg.image_size, depth=depth,
                          crop=cfg.crop, crop_size=cfg.crop_size or None, split=cfg.split, fold=cfg.fold,
                          seed=cfg.seed, skip_bad=cfg.skip_bad)
 
@@ -58,3 +83,16 @@ def make_split_loader(cfg: TrainConfig, workdir: Path, split: str, batch_size: i
     ds = {"val": val_ds, "train": train_ds, "all": val_ds}[split]
     return Loader(ds, batch_size, seed=cfg.seed, train=False, num_workers=cfg.num_workers, drop_last=False,
                   max_grasps=cfg.max_grasps)
+
+
+def training_pixel_scale(loader: Loader) -> float | None:
+    """Median metres per input pixel of a built-in training set (from its synthetic.json), else None."""
+    import json
+
+    meta = Path(loader.dataset.meta.get("data_dir", "")) / "synthetic.json"
+    if not meta.is_file():
+        return None
+    scale = json.loads(meta.read_text()).get("m_per_px")
+    size = json.loads(meta.read_text())["render"]["size"]
+    # m/px of the written images; inputs are the whole image resized to output_size.
+    return None if not scale else scale["median"] * size / loader.dataset.output_size

@@ -15,8 +15,10 @@ RC = synthetic.RenderConfig(size=64, rgb="raycast")
 
 def test_labels_are_geometrically_valid():
     n_rects, tips_off, near_far = 0, [], []
+    primitives = scenes.SceneConfig(kinds=scenes.PRIMITIVE_KINDS)  # convex tops: the centre depth is the top
+    top_down = synthetic.RenderConfig(size=64, rgb="raycast", tilt_deg=(0.0, 0.0))  # no foreshortening
     for i in range(6):
-        s = synthetic.render_sample(0, i, RC)
+        s = synthetic.render_sample(0, i, top_down, primitives)
         depth, mask, rects = s["depth"], s["mask"], s["rects"]
         assert depth.dtype == np.float32 and depth.min() > 0 and mask.dtype == np.uint8
         near_far.append(np.median(depth))
@@ -24,9 +26,9 @@ def test_labels_are_geometrically_valid():
             continue
         r, c = np.round(rects[:, :2]).astype(int).T
         assert np.all(mask[r, c] == 255), "every rectangle centre lies on an object"
-        f = camera.CameraIntrinsics(64, 64).fx
-        opening_m = rects[:, 3] * depth[r, c] / f  # the grasp point lies below the top: <= opening
-        assert np.all(opening_m <= scenes.SceneConfig().gripper_max_opening)
+        f = s["camera"]["fx"]
+        opening_m = rects[:, 3] * depth[r, c] / f  # drawn on the top: the open span, <= the gripper's
+        assert np.all(opening_m <= scenes.SceneConfig().gripper_max_opening + 1e-4)
         assert np.all((rects[:, 2] >= -np.pi / 2) & (rects[:, 2] < np.pi / 2))
         d = np.stack([-np.sin(rects[:, 2]), np.cos(rects[:, 2])], 1) * (rects[:, 3:4] / 2 + 1.5)
         for tip in (rects[:, :2] + d, rects[:, :2] - d):
@@ -40,7 +42,8 @@ def test_labels_are_geometrically_valid():
 
 def test_depth_is_z_depth_of_the_scene():
     cfg = scenes.SceneConfig(min_objects=1, max_objects=1, kinds=("box",))
-    s = synthetic.render_sample(4, 0, RC, cfg)
+    top_down = synthetic.RenderConfig(size=64, rgb="raycast", tilt_deg=(0.0, 0.0), table_half=(0.8, 0.8))
+    s = synthetic.render_sample(4, 0, top_down, cfg)
     box = s["scene"].objects[0]
     mask = s["mask"] > 0
     table_z, top_z = np.median(s["depth"][~mask]), np.median(s["depth"][mask])
@@ -64,3 +67,85 @@ def test_same_seed_same_images_and_format_round_trip(tmp_path):
     stereo = JacquardSource(out, depth="stereo").load(names.index("0_scene000003")).depth
     assert (stereo == 0).any() and not np.array_equal(stereo, a["depth"])
     assert synthetic.ensure(tmp_path / "cache", 2, 7, RC) == synthetic.ensure(tmp_path / "cache", 2, 7, RC)
+
+
+def _world_points(s, rows, cols, depth):
+    """Back-project pixels with z-depth through the sample's camera into the world frame."""
+    cam = s["camera"]
+    x = (cols - cam["cx"]) / cam["fx"] * depth
+    y = -(rows - cam["cy"]) / cam["fy"] * depth  # image up is camera +y; the camera looks along -z
+    p_cam = np.stack([x, y, -depth], -1)
+    return p_cam @ np.asarray(cam["rotation"]).T + np.asarray(cam["position"])
+
+
+def test_tilted_camera_depth_and_labels_land_on_their_objects():
+    rc = synthetic.RenderConfig(size=64, rgb="raycast", tilt_deg=(25.0, 35.0), table_half=(0.8, 0.8))
+    on_object, n = [], 0
+    for i in range(6):
+        s = synthetic.render_sample(2, i, rc)
+        assert 25 <= s["camera"]["tilt_deg"] <= 35
+        depth, mask = s["depth"].astype(np.float64), s["mask"] > 0
+        rows, cols = np.nonzero(~mask)
+        table = _world_points(s, rows, cols, depth[rows, cols])
+        on_table = np.abs(table[:, 2] - scenes.TABLE_TOP_Z) < 1e-3
+        on_floor = np.abs(table[:, 2] - (scenes.TABLE_TOP_Z - rc.floor_below)) < 1e-3
+        assert np.all(on_table | on_floor) and on_table.mean() > 0.5, "background pixels lie on table or floor"
+        assert np.ptp(depth[~mask]) > 0.02, "a tilted camera sees the table as a depth slope"
+        rects = s["rects"]
+        if not len(rects):
+            continue
+        r, c = np.round(rects[:, :2]).astype(int).T
+        assert np.all(mask[r, c]), "every rectangle centre lies on an object"
+        # ... and on the object whose grasp it is: the back-projected centre is within that
+        # object's footprint circle (labels follow the camera model, not a top-down shortcut).
+        pts = _world_points(s, rects[:, 0], rects[:, 1], depth[r, c])
+        objs = s["scene"].objects
+        dist = np.array([[np.hypot(*(p[:2] - np.asarray(o.pos[:2]))) - o.radius for o in objs] for p in pts])
+        on_object.append(dist.min(axis=1) < 0.005)
+        n += len(rects)
+    assert n > 20 and np.concatenate(on_object).mean() > 0.97
+
+
+def test_sensor_model_is_deterministic_and_realistic():
+    from hrg_jax.data.sensor import SensorConfig, sensor_depth
+
+    a, b = synthetic.render_sample(9, 1, RC), synthetic.render_sample(9, 1, RC)
+    np.testing.assert_array_equal(a["stereo"], b["stereo"])
+    assert not np.array_equal(a["stereo"], synthetic.render_sample(9, 2, RC)["stereo"])
+    z = np.full((32, 32), 1.0)
+    z[8:16, 8:16] = 0.9
+    ranges = z * 1.05
+    noisy = sensor_depth(z, ranges, np.random.default_rng(0), SensorConfig(range_prob=0.0, hole_blobs=0,
+                                                                         inpaint_prob=0.0))
+    valid = noisy > 0
+    assert 0 < (~valid).mean() < 0.2 and not valid[7:9, 7:17].all(), "holes at the depth edges"
+    err = (noisy - z)[valid & (z == 1.0)]
+    assert 0.0005 < err.std() < 0.005, "noise of a few mm at 1 m"
+    step = 0.0028  # quantised: values sit on the z^2-scaled grid
+    assert np.allclose(np.round(noisy[valid & (z == 1.0)] / step) * step, noisy[valid & (z == 1.0)], atol=1e-6)
+    rng_img = sensor_depth(z, ranges, np.random.default_rng(0),
+                           SensorConfig(range_prob=1.0, noise_k=0, quant_k=0, edge_hole_prob=0, hole_blobs=0))
+    np.testing.assert_allclose(rng_img, ranges, rtol=1e-6)  # Cornell's convention: range, not z
+    filled = sensor_depth(z, ranges, np.random.default_rng(0), SensorConfig(range_prob=0.0, hole_blobs=0,
+                                                                          inpaint_prob=1.0))
+    assert (filled > 0).all() and np.abs(filled - z).max() < 0.11, "holes inpainted from their neighbours"
+
+
+def test_cli_builds_a_dataset_from_a_folder_of_user_meshes(tmp_path):
+    """--objects DIR: the user's meshes (here a box written as OBJ) become labelled scenes."""
+    import json
+
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    v = [(x, y, z) for x in (0, 3) for y in (0, 2) for z in (0, 1.5)]
+    faces = [(1, 2, 4, 3), (5, 7, 8, 6), (1, 5, 6, 2), (3, 4, 8, 7), (1, 3, 7, 5), (2, 6, 8, 4)]
+    (folder / "brick.obj").write_text("".join(f"v {x} {y} {z}\n" for x, y, z in v)
+                                      + "".join("f " + " ".join(map(str, f)) + "\n" for f in faces))
+    out = tmp_path / "data"
+    synthetic.main(["--out", str(out), "--num", "4", "--size", "48", "--kinds", "meshes", "--objects", str(folder),
+                    "--rgb", "raycast", "--workers", "1"])
+    meta = json.loads((out / "synthetic.json").read_text())
+    assert meta["scene"]["kinds"] == ["mesh"] and meta["mean_grasps"] > 0
+    src = JacquardSource(out)
+    assert len(src) >= 2 and all(len(src.load(i).grasps) for i in range(len(src)))
+    assert (src.prefixes[0].parent / f"{src.names[0]}_camera.json").is_file()

@@ -63,12 +63,32 @@ def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = No
     return int(image_size) if dataset == "cornell" else None
 
 
+# Pixel scales of the real datasets at their objects (m per native pixel), so a model trained on
+# other data (built-in) sees real images at its own scale; estimates, docs/DATA.md says how:
+# Cornell: a plane fitted to the real range images gives a 625-657 px focal length, and the
+# grasp centres lie about 1.0 m from the camera. Jacquard: the jaw sizes of the sample labels
+# cluster at 12.7 px x (1, 2, 3, 4, 6), read as jaws of 1-6 cm.
+REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3}
+
+
+def matched_crop_size(dataset: str, image_size: int, m_per_px: float | None) -> int | None:
+    """The window of a real dataset whose pixel scale, resized to ``image_size``, matches a
+    model trained at ``m_per_px`` (metres per input pixel); None where no scale is known."""
+    if m_per_px is None or dataset not in REAL_M_PER_PX:
+        return None
+    return int(round(image_size * m_per_px / REAL_M_PER_PX[dataset]))
+
+
 def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = "center",
-                    crop_size: int | None = None) -> dict:
+                    crop_size: int | None = None, m_per_px: float | None = None) -> dict:
     """What a model's inputs were made with, recorded in model.json as ``preprocess``, so that
-    evaluation and prediction on a new image apply the same window, scale and channels."""
-    return {"dataset": dataset, "input": input_mode, "image_size": int(image_size), "crop": crop,
+    evaluation and prediction on a new image apply the same window, scale and channels.
+    ``m_per_px``: the training images' median metres per input pixel, when known (built-in data)."""
+    spec = {"dataset": dataset, "input": input_mode, "image_size": int(image_size), "crop": crop,
             "crop_size": protocol_crop_size(dataset, image_size, crop_size)}
+    if m_per_px is not None:
+        spec["m_per_px"] = float(m_per_px)
+    return spec
 
 
 def crop_window(shape: tuple[int, int], crop: str = "center", crop_size: int | None = None,
