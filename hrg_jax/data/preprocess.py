@@ -67,7 +67,7 @@ def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = No
 # other data (built-in) sees real images at its own scale; estimates, docs/DATA.md says how:
 # Cornell: a plane fitted to the real range images gives a 625-657 px focal length, and the
 # grasp centres lie about 1.0 m from the camera. Jacquard: the jaw sizes of the sample labels
-# cluster at 12.7 px x (1, 2, 3, 4, 6), read as jaws of 1-6 cm.
+# cluster at 12.7 px x (1, 2, 3, 4, 6); the 1 cm unit is an assumption (docs/DATA.md).
 REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3}
 
 
