@@ -1,4 +1,8 @@
-"""Orbax checkpoints of a training run: last k, best by validation accuracy, safe resume."""
+"""Orbax checkpoints of a training run: last k, best by validation accuracy, safe resume.
+
+With several processes (hrg_jax.distributed) every process calls save and restore: orbax
+writes each replicated array once and finalises a step only when all processes finished it,
+so a process killed mid-save leaves a tmp dir that is skipped, never a half checkpoint."""
 from __future__ import annotations
 
 import logging
@@ -20,6 +24,9 @@ def _manager(directory: Path, keep: int, best: bool) -> ocp.CheckpointManager:
         cleanup_tmp_directories=True,  # a save killed half-way leaves only a tmp dir: drop it
         best_fn=(lambda m: float(m["val_accuracy"])) if best else None,
         best_mode="max",
+        # several processes save together; orbax keys its barriers by step, so the two managers
+        # (last k, best) saving the same step need their own barrier names
+        multiprocessing_options=ocp.options.MultiprocessingOptions(barrier_sync_key_prefix=directory.name),
     )
     return ocp.CheckpointManager(directory, options=options, item_names=("state", "meta"))
 

@@ -3,6 +3,10 @@
 train_step: (state, batch) -> (state, metrics), jitted with the state donated; batches are
 sharded over a 1-D device mesh ('data'), the state replicated, so the same code runs on one
 CPU or many devices (XLA reduces BatchNorm statistics and gradients across the mesh).
+Several processes (hrg_jax.distributed): the mesh spans every process's devices, each process
+draws the same seeded global batch and places only its own shards; checkpoints are saved by
+all processes together (so is the exported model), metrics.csv, TensorBoard and config.json
+by process 0.
 """
 from __future__ import annotations
 
@@ -25,9 +29,10 @@ import numpy as np
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from hrg_jax import models
+from hrg_jax import distributed, models
 from hrg_jax.checkpoint import RunCheckpoints
 from hrg_jax.config import TrainConfig
+from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
@@ -126,12 +131,15 @@ class Placement:
 
     @classmethod
     def create(cls, num_devices: int = 0) -> "Placement":
-        """Mesh over the first `num_devices` devices (0: all; every host's after
-        `jax.distributed.initialize`, each host then feeding the same global batch)."""
-        devices = jax.devices()
+        """Mesh over the first `num_devices` devices (0: all; every process's after
+        `jax.distributed.initialize`, ordered by process so each holds a contiguous block)."""
+        devices = sorted(jax.devices(), key=lambda d: (d.process_index, d.id))
         if num_devices:
             if num_devices > len(devices):
                 raise ValueError(f"--num-devices {num_devices}: only {len(devices)} devices")
+            if jax.process_count() > 1 and num_devices != len(devices):
+                raise ValueError(f"--num-devices {num_devices}: with {jax.process_count()} processes the mesh "
+                                 f"spans all {len(devices)} devices; use --num-devices 0")
             devices = devices[:num_devices]
         return cls(Mesh(np.asarray(devices), ("data",)))
 
@@ -151,8 +159,23 @@ class Placement:
         return NamedSharding(self.mesh, PartitionSpec("data"))
 
     def put_batch(self, batch: Mapping[str, np.ndarray], keys: Iterable[str]) -> dict[str, jax.Array]:
-        """Host batch -> sharded device arrays."""
-        return {k: jax.device_put(np.asarray(batch[k]), self.batch) for k in keys}
+        """Global host batch -> sharded device arrays; each process places only the rows its
+        own devices hold (every process holds the same seeded global batch)."""
+        return {k: _put_global(np.asarray(batch[k]), self.batch) for k in keys}
+
+
+def _put_global(a: np.ndarray, sharding: NamedSharding) -> jax.Array:
+    """A global array from a host array that every process holds whole: local shards only."""
+    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+
+def _any_process(flag: bool) -> bool:
+    """True on every process when `flag` is true on any (stop decisions must not diverge)."""
+    if jax.process_count() == 1:
+        return flag
+    from jax.experimental import multihost_utils
+
+    return bool(np.max(multihost_utils.process_allgather(np.int32(flag))))
 
 
 def _state_to_tree(state: TrainState) -> dict[str, Any]:
@@ -243,9 +266,12 @@ class _MetricsLog:
     FIELDS = ("epoch", "step", "train_loss", "loss_pos", "loss_cos", "loss_sin", "loss_width",
               "val_loss", "val_accuracy", "val_accuracy_topn", "images_per_s", "wall_s", "bad_samples")
 
-    def __init__(self, workdir: Path) -> None:
+    def __init__(self, workdir: Path, enabled: bool = True) -> None:
         self.path = workdir / "metrics.csv"
+        self.enabled = enabled  # False on processes other than 0: nothing is written
         self.tb = None
+        if not enabled:
+            return
         try:
             from tensorboardX import SummaryWriter
 
@@ -255,6 +281,8 @@ class _MetricsLog:
 
     def row(self, values: dict[str, Any]) -> None:
         """Append one epoch's metrics."""
+        if not self.enabled:
+            return
         new = not self.path.exists()
         with self.path.open("a", newline="") as f:
             w = csv.DictWriter(f, self.FIELDS, extrasaction="ignore")
@@ -296,9 +324,11 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     from hrg_jax.pipeline import make_loaders
 
     cfg.validate()
+    main = distributed.is_main()  # process 0 writes metrics.csv, TensorBoard and config.json
+    quiet = quiet or not main
     workdir = Path(cfg.workdir).resolve()
     workdir.mkdir(parents=True, exist_ok=True)
-    _check_config(workdir, cfg)
+    _check_config(workdir, cfg, write=main)
     if not quiet:
         print(f"[train] config:\n{cfg.to_json()}", flush=True)
 
@@ -317,7 +347,9 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     # One seed, named keys (STYLE §5): the init key; the data streams are seeded in the loaders.
     init_key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
     init_fn = lambda k: _state_to_tree(init_state(module, tx, k, channels, cfg.image_size))
-    abstract = jax.eval_shape(init_fn, init_key)
+    # restore straight into replicated (every process's) arrays: no host-local detour
+    abstract = jax.tree_util.tree_map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=placement.replicated),
+                                      jax.eval_shape(init_fn, init_key))
     ckpts = RunCheckpoints(workdir, cfg.keep)
     restored = ckpts.restore_latest(abstract)
     if restored is None:
@@ -325,7 +357,8 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
         meta: dict[str, Any] = {"step": 0, "data": train_loader.state(), "history": [], "val": None}
         if not quiet:
             print(f"[train] new run in {workdir}: {cfg.model}, "
-                  f"{models.count(tree['params']):,} parameters, {placement.size} device(s)", flush=True)
+                  f"{models.count(tree['params']):,} parameters, {placement.size} device(s), "
+                  f"{jax.process_count()} process(es)", flush=True)
     else:
         tree, meta = restored
         tree = jax.device_put(tree, placement.replicated)
@@ -337,12 +370,12 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     step_fn = jax.jit(make_train_step(module, tx, cfg.loss), donate_argnums=0,
                       in_shardings=(placement.replicated, placement.batch),
                       out_shardings=(placement.replicated, placement.replicated))
-    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n),
-                      in_shardings=(placement.replicated, placement.batch))
+    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n),  # replicated out: every process reads it
+                      in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
     history: list[float] = list(meta["history"])
     step = int(meta["step"])
     val = meta.get("val")
-    logbook = _MetricsLog(workdir)
+    logbook = _MetricsLog(workdir, enabled=main)
     interrupted = False
 
     def save(val_accuracy: float | None = None) -> None:
@@ -379,6 +412,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                                         img_s=f"{len(batch['image']) / (time.perf_counter() - t0):.1f}")
                         bar.update(1)
                     stop = bool(cfg.max_steps and step >= cfg.max_steps)
+                    interrupt.requested = _any_process(interrupt.requested)  # all processes save together
                     if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or interrupt.requested or stop:
                         save()
                     if interrupt.requested or stop:
@@ -409,8 +443,11 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                     logbook.row(row)
                     save(val_acc)
         ckpts.wait()
-        if not interrupted:
-            _export(workdir, cfg, state, step)
+        if not interrupted:  # every process: orbax writes the exported variables cooperatively
+            from hrg_jax.pipeline import training_pixel_scale
+
+            scale = training_pixel_scale(train_loader) if isinstance(train_loader, Loader) else None
+            _export(workdir, cfg, state, step, scale)
     finally:
         ckpts.close()
         logbook.close()
@@ -427,7 +464,7 @@ def write_bad_log(out_dir: Path, *loaders: Any) -> int:
         bad = getattr(getattr(getattr(loader, "dataset", None), "source", None), "bad", None)
         for e in (bad.summary() if bad is not None else []):
             entries[(e["file"], e["line"])] = e
-    if entries:
+    if entries and distributed.is_main():  # one writer when several processes share the workdir
         (out_dir / "bad_samples.json").write_text(json.dumps(list(entries.values()), indent=1) + "\n")
     return len(entries)
 
@@ -440,8 +477,8 @@ def _progress(total: int, start: int, desc: str, quiet: bool) -> Any:
     return tqdm(total=total, initial=start, desc=desc, unit="batch", dynamic_ncols=True, file=sys.stderr)
 
 
-def _check_config(workdir: Path, cfg: TrainConfig) -> None:
-    """Save config.json, or refuse to resume a workdir made with a different config."""
+def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
+    """Save config.json (when `write`), or refuse to resume a workdir made with a different config."""
     path = workdir / "config.json"
     text = cfg.to_json()
     if path.exists():
@@ -455,10 +492,11 @@ def _check_config(workdir: Path, cfg: TrainConfig) -> None:
         if diff:
             raise ValueError(f"{path}: this workdir was made with a different config ({', '.join(diff)} differ); "
                              "use a new --workdir or the same flags")
-    path.write_text(text + "\n")
+    if write:
+        path.write_text(text + "\n")
 
 
-def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int) -> None:
+def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per_px: float | None = None) -> None:
     """Write the final model as an exported model dir (model.json + variables) in the workdir."""
     variables = {"params": state.params}
     if jax.tree_util.tree_leaves(state.batch_stats):
@@ -469,4 +507,13 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int) -> No
                 extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
                        "image_size": cfg.image_size, "crop": cfg.crop,
                        "preprocess": preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop,
-                                                     cfg.crop_size)})
+                                                     cfg.crop_size, m_per_px)})
+
+
+def main(argv: list[str] | None = None) -> RunResult:
+    """CLI entry point (train.py and the hrg-train console script): config, runtime, train."""
+    from hrg_jax.config import parse_args
+
+    cfg = parse_args(argv)
+    distributed.initialize()  # several processes: docs/DISTRIBUTED.md (no-op otherwise)
+    return train(cfg)

@@ -5,7 +5,8 @@
 Every cell is a seeded `sim.sweep` over the same scenes (the seed fixes the scenes, so all
 models and modes grasp the same objects); results.md lists success rates with 95% Wilson
 intervals and their half-widths, and compare.png plots them. The default 400 envs a cell give
-a 95% interval of at most ±4.9 points at any success rate.
+a 95% interval of at most ±4.9 points at any success rate. Started as several processes (as
+sim.sweep), every cell's envs are split over all processes and process 0 writes the report.
 """
 from __future__ import annotations
 
@@ -76,15 +77,21 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     """Run every cell not finished yet (each writes OUT/cells/NAME/summary.json); then the report."""
     from sim import sweep
 
+    sweep._setup_jax(args.devices)
+    from hrg_jax import distributed
+
+    distributed.initialize()  # no-op unless started as several processes
     rows = []
     for cell in cells(args):
         out = args.out / "cells" / cell_name(cell)
-        if not (out / "summary.json").is_file():
+        if not distributed.agree(int((out / "summary.json").is_file())):  # process 0 decides for all
             sweep.run(sweep.parse_args([
                 "--checkpoint", cell["checkpoint"], "--mode", cell["mode"], "--start-height", str(cell["start_height"]),
                 "--objects", str(cell["objects"]), "--kinds", args.kinds, "--num-envs", str(args.num_envs), "--resolution",
                 str(args.resolution), "--physics", args.physics, "--seed", str(args.seed), "--devices", str(args.devices),
                 "--chunk", str(args.chunk), "--out", str(out)]))
+        if not distributed.is_main():
+            continue  # process 0 reads the cells and writes the report
         s = json.loads((out / "summary.json").read_text())
         want = {"num_envs": args.num_envs, "seed": args.seed, "resolution": args.resolution,
                 "physics": args.physics, "kinds": list(sweep.parse_kinds(args.kinds))}
@@ -100,7 +107,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             row["against_success_rate"] = float(b.mean())
             row["agreement"] = float(np.mean(a == b)) if len(a) == len(b) else None
         rows.append(row)
-    report(rows, args)
+    if distributed.is_main():
+        report(rows, args)
     return rows
 
 
@@ -174,8 +182,8 @@ def paired_tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
 def main(argv: list[str] | None = None) -> None:
     """CLI entry point."""
     args = parse_args(argv)
-    run(args)
-    print((args.out / "results.md").read_text())
+    if run(args):  # process 0; the others return no rows
+        print((args.out / "results.md").read_text())
 
 
 if __name__ == "__main__":

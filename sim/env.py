@@ -271,15 +271,15 @@ def oracle_grasp(obj: Any, cfg: Any) -> np.ndarray:
     return np.array([*local[best], g.center[best, 2] - obj.pos[2], g.yaw[best] - obj.yaw, g.opening[best]])
 
 
-def env_scenes(seed: int, num_envs: int, cfg: SimConfig) -> list[tuple]:
-    """Per-env objects (scenes.ObjectSpec per slot) from THE scene generator, seeded per env.
+def env_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0) -> list[tuple]:
+    """Objects of envs start..start+num_envs-1 (scenes.ObjectSpec per slot) from THE scene generator, seeded per env.
 
     Slot k gets kind cfg.slot_kind(k); a scene where the generator could not place every
     object is redrawn from the next sub-seed (deterministic)."""
     slot_configs = [dataclasses.replace(cfg.scene_config(), kinds=(cfg.slot_kind(k),), min_objects=1, max_objects=1)
                     for k in range(cfg.num_objects)]
     out = []
-    for i in range(num_envs):
+    for i in range(start, start + num_envs):
         for attempt in range(20):
             rng = np.random.default_rng([seed, i, attempt])
             objs: list[Any] = []
@@ -309,9 +309,9 @@ def _place(rng: np.random.Generator, sc: Any, others: list, tries: int = 60) -> 
     return None
 
 
-def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig) -> Params:
-    """Per-env Params: each env's scene compiled by MuJoCo, its object rows read back."""
-    scenes_ = env_scenes(seed, num_envs, cfg)
+def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0) -> Params:
+    """Params of envs start..start+num_envs-1: each env's scene compiled by MuJoCo, its object rows read back."""
+    scenes_ = env_scenes(seed, num_envs, cfg, start)
     template_idx = object_index(build_model(cfg), cfg)
     rows: dict[str, list] = {f: [] for f in RANDOMISED_FIELDS}
     xy, yaw, grasp = [], [], []

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -123,27 +124,60 @@ def make_rollout(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, in_
 
 
 def env_sharding() -> NamedSharding:
-    """Shard a leading env axis over all local devices."""
-    return NamedSharding(Mesh(np.array(jax.local_devices()), ("env",)), PartitionSpec("env"))
+    """Shard a leading env axis over every process's devices (each process a contiguous block)."""
+    devices = sorted(jax.devices(), key=lambda d: (d.process_index, d.id))
+    return NamedSharding(Mesh(np.array(devices), ("env",)), PartitionSpec("env"))
 
 
-def shard_envs(model: mjx.Model, in_axes: Any, params: E.Params) -> tuple[mjx.Model, E.Params]:
-    """Place batched model fields and params env-sharded over local devices (issue 6 §4)."""
+def local_rows(num_envs: int) -> tuple[int, int]:
+    """Rows [lo, hi) of a num_envs batch that this process's devices hold under env_sharding."""
+    index = env_sharding().addressable_devices_indices_map((num_envs,))
+    lo = min(i[0].indices(num_envs)[0] for i in index.values())
+    hi = max(i[0].indices(num_envs)[1] for i in index.values())
+    return lo, hi
+
+
+def _put(x: Any, sharding: NamedSharding, num_envs: int | None = None) -> jax.Array:
+    """This process's part of a global array: its rows of an env-batched leaf (num_envs given)
+    or the whole of a replicated one; single-process placement is a plain device_put."""
+    if jax.process_count() == 1:
+        return jax.device_put(x, sharding)
+    x = np.asarray(x)
+    shape = x.shape if num_envs is None else (num_envs,) + x.shape[1:]
+    return jax.make_array_from_process_local_data(sharding, x, shape)
+
+
+def shard_envs(model: mjx.Model, in_axes: Any, params: E.Params,
+               num_envs: int | None = None) -> tuple[mjx.Model, E.Params]:
+    """Place batched model fields and params env-sharded over all devices (issue 6 §4). With
+    several processes, model and params hold this process's rows (local_rows) of a batch of
+    num_envs; every process passes the same unbatched fields."""
     sh = env_sharding()
     if len(sh.mesh.devices.ravel()) == 1:
         return model, params
+    n = num_envs if jax.process_count() > 1 else None
     rep = NamedSharding(sh.mesh, PartitionSpec())
-    fields = {f: jax.device_put(getattr(model, f), sh) for f in E.RANDOMISED_FIELDS}
-    model = jax.device_put(model, rep).tree_replace(fields)
-    return model, jax.device_put(params, sh)
+    fields = {f: _put(getattr(model, f), sh, n) for f in E.RANDOMISED_FIELDS}
+    model = jax.tree_util.tree_map(lambda x: _put(x, rep), model.tree_replace({f: None for f in fields}))
+    return model.tree_replace(fields), jax.tree_util.tree_map(lambda x: _put(x, sh, n), params)
 
 
 def replicate(tree: Any) -> Any:
-    """Put a pytree (network variables, start pose) on every local device."""
+    """Put a pytree (network variables, start pose) on every device of every process."""
     sh = env_sharding()
     if tree is None or len(sh.mesh.devices.ravel()) == 1:
         return tree
-    return jax.device_put(tree, NamedSharding(sh.mesh, PartitionSpec()))
+    rep = NamedSharding(sh.mesh, PartitionSpec())
+    return jax.tree_util.tree_map(lambda x: _put(x, rep), tree)
+
+
+def gather(out: dict[str, jax.Array]) -> dict[str, np.ndarray]:
+    """Outcome arrays sharded over all processes' devices -> whole numpy arrays on every process."""
+    if jax.process_count() == 1:
+        return jax.device_get(out)
+    from jax.experimental import multihost_utils
+
+    return {k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()}
 
 
 def _source_digest() -> str:
@@ -166,7 +200,7 @@ def program_key(cfg: E.SimConfig, template: mujoco.MjModel, perception: Percepti
     mujoco.mj_saveModel(template, None, buf)
     h = hashlib.sha256(buf.tobytes())
     spec = [repr(cfg), perception.kind, perception.key, str(open_loop), jax.__version__, jaxlib.__version__,
-            mujoco.__version__, str(jax.local_devices()), _source_digest()]
+            mujoco.__version__, str(jax.local_devices()), str(jax.devices()), _source_digest()]
     spec += [f"{np.shape(x)}:{jnp.result_type(x)}:{getattr(x, 'sharding', None)}" for x in leaves]
     h.update("\n".join(spec).encode())
     return h.hexdigest()[:32]
@@ -200,10 +234,11 @@ def compile_rollout(cfg: E.SimConfig, template: mujoco.MjModel, qadr: np.ndarray
             lowered = flat.lower(*leaves)
         else:
             exported = jax.export.export(flat)(*leaves)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp")
-            tmp.write_bytes(exported.serialize())
-            tmp.replace(path)  # atomic: a killed run leaves no half-written artefact
+            if jax.process_index() == 0:  # several processes trace the same program: one writes it
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_bytes(exported.serialize())
+                tmp.replace(path)  # atomic: a killed run leaves no half-written artefact
             lowered = jax.jit(exported.call).lower(*leaves)
             status = "miss"
     trace_s = time.perf_counter() - t0

@@ -1,4 +1,11 @@
-"""Seeded grasp sweeps: `python -m sim.sweep --num-envs N --mode {closed,open,oracle} ...`."""
+"""Seeded grasp sweeps: `python -m sim.sweep --num-envs N --mode {closed,open,oracle} ...`.
+
+Started as several processes (hrg_jax.distributed: JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
+JAX_PROCESS_ID), the envs are split over every process's devices: MJX chunks are global
+arrays over all devices, each process placing and simulating its own rows; on native physics
+each process simulates a contiguous block of envs. Outcomes are gathered and process 0 writes
+the one summary.json and outcomes.csv. Env i's scene depends only on (seed, i).
+"""
 from __future__ import annotations
 
 import argparse
@@ -73,6 +80,9 @@ def program_cache_dir() -> Path:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one sweep; returns the summary (and writes summary.json, outcomes.csv)."""
     _setup_jax(args.devices)
+    from hrg_jax import distributed
+
+    distributed.initialize()  # no-op unless started as several processes
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -95,14 +105,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     mj = E.build_model(cfg)
     idx = E.object_index(mj, cfg)
     bodies, qadr = idx.bodies, idx.qadr
-    ndev = len(jax.local_devices()) if args.physics == "mjx" else 1
+    nproc, rank = jax.process_count(), jax.process_index()
+    # MJX: envs sharded over every process's devices; native: one block of envs per process
+    ndev = jax.device_count() if args.physics == "mjx" else nproc
     # MJX runs the envs in chunks of one compiled batch size (memory: 400 envs at 96 px in one
-    # batch were killed for memory on 24 GiB); the last chunk is filled with further seeded
-    # scenes whose outcomes are dropped. Env i's scene depends on (seed, i) only.
+    # batch were killed for memory on 24 GiB); the last chunk (native: the last process's block)
+    # is filled with further seeded scenes whose outcomes are dropped. Env i's scene depends on
+    # (seed, i) only, so each process generates just the scenes it simulates.
     chunk = args.num_envs if args.physics == "native" else min(args.chunk, args.num_envs)
-    chunk = -(-chunk // ndev) * ndev  # a multiple of the devices
+    chunk = -(-chunk // ndev) * ndev  # a multiple of the devices (native: of the processes)
     n_pad = -(-args.num_envs // chunk) * chunk
-    params = E.params_from_scenes(args.seed, n_pad, cfg)
     q0 = C.start_pose(cfg.start_height)
     intr = cam.intrinsics(args.resolution)
     net, spec = None, {}
@@ -124,13 +136,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                             width_scale=float(spec.get("width_scale", 150.0)))
     open_loop = args.mode == "open"
     if args.physics == "mjx":
-        m = mjx.put_model(mj)
+        m = mjx.put_model(mj, device=jax.local_devices()[0])  # not jax.devices()[0]: another process's
         net, q0_dev = R.replicate(net), R.replicate(jnp.asarray(q0))
 
         def chunk_args(start: int) -> tuple:
-            sub = jax.tree_util.tree_map(lambda x: x[start:start + chunk], params)
+            lo, hi = R.local_rows(chunk)  # this process's rows of the chunk
+            sub = E.params_from_scenes(args.seed, hi - lo, cfg, start=start + lo)
             mb, in_axes = E.batch_model(m, sub, idx)
-            mb, sub = R.shard_envs(mb, in_axes, sub)
+            mb, sub = R.shard_envs(mb, in_axes, sub, chunk)
             return (mb, sub, q0_dev, net), in_axes
 
         first, in_axes = chunk_args(0)
@@ -142,7 +155,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
               f"(exported-program cache: {export_cache}); {n_pad // chunk} chunk(s) of {chunk} envs",
               flush=True)
         t0 = time.perf_counter()
-        parts = [jax.device_get(compiled(*(first if start == 0 else chunk_args(start)[0])))
+        parts = [R.gather(compiled(*(first if start == 0 else chunk_args(start)[0])))
                  for start in range(0, n_pad, chunk)]
         out = {k: np.concatenate([np.asarray(p_[k]) for p_ in parts]) for k in parts[0]}
         run_s = time.perf_counter() - t0
@@ -150,7 +163,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         from sim import native
 
         t0 = time.perf_counter()  # the native path's jits compile on its first control step
+        share = n_pad // nproc  # this process's block of envs, C threads per process
+        params = E.params_from_scenes(args.seed, share, cfg, start=rank * share)
         out = native.run_native(cfg, mj, params, q0, perception, net, intr=intr, open_loop=open_loop)
+        if nproc > 1:
+            from jax.experimental import multihost_utils
+
+            out = {k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()}
         run_s, compile_s = time.perf_counter() - t0, float("nan")
         trace_s, export_cache = float("nan"), "n/a"
     out = {k: np.asarray(v)[: args.num_envs] for k, v in out.items()}
@@ -164,13 +183,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "physics_steps_per_s": n * cfg.episode_steps * cfg.substeps / run_s,
         "mode": args.mode, "viewpoint": args.viewpoint, "physics": args.physics, "seed": args.seed,
         "objects": args.objects, "kinds": list(cfg.kinds), "start_height": args.start_height, "resolution": args.resolution,
-        "episode_physics_steps": cfg.episode_steps * cfg.substeps, "devices": ndev, "chunk": chunk,
+        "episode_physics_steps": cfg.episode_steps * cfg.substeps,
+        "devices": jax.device_count() if args.physics == "mjx" else 1, "processes": nproc, "chunk": chunk,
         "checkpoint": args.checkpoint, "model": spec,
     }
-    write(Path(args.out), summary, out)
-    if args.render > 0:
+    if rank == 0:  # one summary for the whole sweep
+        write(Path(args.out), summary, out)
+    if args.render > 0 and rank == 0:
         from sim import render
 
+        params = E.params_from_scenes(args.seed, args.render, cfg)
         summary["render"] = str(render.render_rollouts(cfg, mj, params, q0, perception, net, intr,
                                                        args.render, Path(args.out), open_loop))
     return summary
