@@ -18,6 +18,20 @@ def _draw(ax: Any, rects: np.ndarray, valid: np.ndarray, colour: str, lw: float)
             ax.plot(jaw[:, 1], jaw[:, 0], color=colour, lw=lw * 2)
 
 
+def plot_maps(axes: Any, pos: np.ndarray, cos: np.ndarray, sin: np.ndarray, width: np.ndarray,
+              q_title: str = "Q") -> None:
+    """The Q, angle and width maps into ``axes[1:4]`` (the paper's figure layout); no ticks anywhere."""
+    axes[1].imshow(pos, cmap="jet", vmin=0, vmax=1)
+    axes[1].set_title(q_title)
+    axes[2].imshow(np.arctan2(sin, cos) / 2, cmap="hsv", vmin=-np.pi / 2, vmax=np.pi / 2)
+    axes[2].set_title("angle")
+    axes[3].imshow(width, cmap="jet", vmin=0, vmax=1)
+    axes[3].set_title("width / width_scale")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+
+
 def save_figures(examples: list[dict[str, np.ndarray]], out_dir: Path, input_mode: str = "d") -> list[Path]:
     """One PNG per example: input + ground truth (green) + prediction (red), and the maps."""
     import matplotlib
@@ -38,15 +52,7 @@ def save_figures(examples: list[dict[str, np.ndarray]], out_dir: Path, input_mod
         _draw(axes[0], ex["grasps"], ex["grasps_valid"], "lime", 0.8)
         _draw(axes[0], ex["pred"][:1], ex["pred_valid"][:1], "red", 1.5)
         axes[0].set_title(f"input: {'correct' if ex['correct'] else 'wrong'} (top-1)")
-        axes[1].imshow(ex["pos"], cmap="jet", vmin=0, vmax=1)
-        axes[1].set_title("Q")
-        axes[2].imshow(np.arctan2(ex["sin"], ex["cos"]) / 2, cmap="hsv", vmin=-np.pi / 2, vmax=np.pi / 2)
-        axes[2].set_title("angle")
-        axes[3].imshow(ex["width"], cmap="jet", vmin=0, vmax=1)
-        axes[3].set_title("width / 150")
-        for ax in axes:
-            ax.set_xticks([])
-            ax.set_yticks([])
+        plot_maps(axes, ex["pos"], ex["cos"], ex["sin"], ex["width"])
         fig.tight_layout()
         path = out_dir / f"example_{i:03d}.png"
         fig.savefig(path, dpi=80)

@@ -50,3 +50,24 @@ def converted_ggcnn(ggcnn_cornell_weights: Path, tmp_path_factory: pytest.TempPa
     subprocess.run([sys.executable, "-m", "hrg_jax.convert", str(ggcnn_cornell_weights), "--model", "ggcnn",
                     "--input", "d", "--out", str(out)], check=True, cwd=REPO_ROOT, capture_output=True)
     return out
+
+
+def exported_params(workdir: Path) -> list:
+    """The leaves of an exported model's variables (workdir or model directory) as numpy arrays."""
+    import jax
+    import numpy as np
+
+    from hrg_jax import models
+
+    _, _, variables = models.load_variables(workdir)
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(variables)]
+
+
+def assert_bit_equal(a: list, b: list) -> None:
+    """Two lists of arrays are equal bit for bit (dtype, shape and every byte)."""
+    import numpy as np
+
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert np.array_equal(x.view(np.uint8), y.view(np.uint8)), "parameters differ"

@@ -17,9 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-import jax
-import numpy as np
 import pytest
+from conftest import assert_bit_equal, exported_params
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 240  # any process of these tests: killed beyond this
@@ -92,20 +91,6 @@ def _run(cmd: list[str], nproc: int, log_dir: Path, tag: str) -> None:
     assert codes == [0] * nproc, f"{tag}: exit codes {codes}\n{_logs(log_dir, tag)}"
 
 
-def _params(workdir: Path) -> list[np.ndarray]:
-    from hrg_jax import models
-
-    _, _, variables = models.load_variables(workdir)
-    return [np.asarray(x) for x in jax.tree_util.tree_leaves(variables)]
-
-
-def _assert_bit_equal(a: list[np.ndarray], b: list[np.ndarray]) -> None:
-    assert len(a) == len(b)
-    for x, y in zip(a, b):
-        assert x.dtype == y.dtype and x.shape == y.shape
-        assert np.array_equal(x.view(np.uint8), y.view(np.uint8)), "parameters differ"
-
-
 def _metrics(workdir: Path) -> list[dict[str, str]]:
     with open(workdir / "metrics.csv", newline="") as f:
         return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
@@ -127,7 +112,7 @@ def test_two_processes_train_like_one_process_on_two_devices(tiny_data: Path, si
     workdir = tmp_path / "run"
     _run(_train_cmd(tiny_data, workdir), 2, tmp_path, "train")
     assert "2 device(s), 2 process(es)" in (tmp_path / "train.0.log").read_text()
-    _assert_bit_equal(_params(single), _params(workdir))
+    assert_bit_equal(exported_params(single), exported_params(workdir))
     assert _metrics(workdir) == _metrics(single) and len(_metrics(workdir)) == 2
     steps = sorted(p.name for p in (workdir / "checkpoints").iterdir())
     assert steps == ["10", "5"]  # no tmp dirs left, one folder per step for both processes
@@ -161,7 +146,7 @@ def test_killed_process_stops_its_peer_and_both_resume_bit_exact(tiny_data: Path
     assert "another task died" in log or "Gloo" in log or "Connection closed" in log, log[-3000:]
     _run(cmd, 2, tmp_path, "resumed")
     assert "resuming" in (tmp_path / "resumed.0.log").read_text()
-    _assert_bit_equal(_params(single), _params(workdir))
+    assert_bit_equal(exported_params(single), exported_params(workdir))
 
 
 def test_unreachable_coordinator_fails_fast_and_clearly(tiny_data: Path, tmp_path: Path) -> None:

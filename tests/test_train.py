@@ -1,7 +1,6 @@
 """Training core: end-to-end step, bit-exact reproducibility and resume, checkpoints, NaN stop."""
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -10,9 +9,9 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
+from conftest import assert_bit_equal, exported_params
 
 from hrg_jax.config import TrainConfig, parse_args
 from hrg_jax.train import NonFiniteLossError, train
@@ -34,20 +33,6 @@ def _cfg(data: Path, workdir: Path, **kw: object) -> TrainConfig:
                 lr=1e-3, weight_decay=1e-4, workdir=str(workdir), num_workers=0, max_grasps=16, top_n=2)
     base.update(kw)
     return TrainConfig(**base).validate()
-
-
-def _params(workdir: Path) -> list[np.ndarray]:
-    from hrg_jax import models
-
-    _, _, variables = models.load_variables(workdir)
-    return [np.asarray(x) for x in jax.tree_util.tree_leaves(variables)]
-
-
-def _assert_bit_equal(a: list[np.ndarray], b: list[np.ndarray]) -> None:
-    assert len(a) == len(b)
-    for x, y in zip(a, b):
-        assert x.dtype == y.dtype and x.shape == y.shape
-        assert np.array_equal(x.view(np.uint8), y.view(np.uint8)), "parameters differ"
 
 
 def test_parse_args_presets_and_flags() -> None:
@@ -76,7 +61,7 @@ def test_full_run_is_bit_reproducible_and_writes_logs(tiny_synthetic: Path, tmp_
     b = train(_cfg(tiny_synthetic, tmp_path / "b"), quiet=True)
     assert a.step == b.step == 2 * 5  # 21 training images / batch 4, drop_last
     assert a.loss_history == b.loss_history  # bit-identical floats
-    _assert_bit_equal(_params(tmp_path / "a"), _params(tmp_path / "b"))
+    assert_bit_equal(exported_params(tmp_path / "a"), exported_params(tmp_path / "b"))
     rows = (tmp_path / "a" / "metrics.csv").read_text().strip().splitlines()
     assert len(rows) == 3 and rows[0].startswith("epoch,step,train_loss")
     assert 0.0 <= a.val["accuracy"] <= 1.0 and a.val["n_images"] == 3
@@ -92,7 +77,7 @@ def test_resume_from_interrupted_run_is_bit_exact(tiny_synthetic: Path, tmp_path
     resumed = train(_cfg(tiny_synthetic, tmp_path / "part"), quiet=True)
     assert resumed.step == full.step
     assert resumed.loss_history == full.loss_history
-    _assert_bit_equal(_params(tmp_path / "full"), _params(tmp_path / "part"))
+    assert_bit_equal(exported_params(tmp_path / "full"), exported_params(tmp_path / "part"))
 
 
 def test_corrupt_latest_checkpoint_falls_back_with_warning(tiny_synthetic: Path, tmp_path: Path) -> None:
@@ -107,7 +92,7 @@ def test_corrupt_latest_checkpoint_falls_back_with_warning(tiny_synthetic: Path,
     with pytest.warns(RuntimeWarning, match="step 4 .* corrupt or incomplete"):
         resumed = train(_cfg(tiny_synthetic, run, epochs=1), quiet=True)
     assert resumed.loss_history == full.loss_history
-    _assert_bit_equal(_params(tmp_path / "full"), _params(run))
+    assert_bit_equal(exported_params(tmp_path / "full"), exported_params(run))
 
 
 def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tiny_synthetic: Path, tmp_path: Path) -> None:
@@ -188,7 +173,7 @@ def test_sigkill_anywhere_then_restart_is_bit_exact(tiny_synthetic: Path, tmp_pa
                           text=True)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "resuming" in done.stdout
-    _assert_bit_equal(_params(ref), _params(run))
+    assert_bit_equal(exported_params(ref), exported_params(run))
 
 
 def test_sigint_saves_before_exit(tiny_synthetic: Path, tmp_path: Path) -> None:

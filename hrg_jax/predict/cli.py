@@ -68,6 +68,7 @@ def save_figure(path: Path, image: np.ndarray, grasps: list, maps: dict[str, np.
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hrg_jax.figures import plot_maps
     from hrg_jax.grasp import rect_to_corners
 
     fig, axes = plt.subplots(1, 4, figsize=(15, 4))
@@ -84,15 +85,7 @@ def save_figure(path: Path, image: np.ndarray, grasps: list, maps: dict[str, np.
         for jaw in (ring[1:3], ring[3:5]):
             axes[0].plot(jaw[:, 1], jaw[:, 0], color=colour, lw=2 * lw)
     axes[0].set_title(title)
-    axes[1].imshow(maps["map_pos"], cmap="jet", vmin=0, vmax=1)
-    axes[1].set_title("Q (network pixels)")
-    axes[2].imshow(np.arctan2(maps["map_sin"], maps["map_cos"]) / 2, cmap="hsv", vmin=-np.pi / 2, vmax=np.pi / 2)
-    axes[2].set_title("angle")
-    axes[3].imshow(maps["map_width"], cmap="jet", vmin=0, vmax=1)
-    axes[3].set_title("width / width_scale")
-    for ax in axes:
-        ax.set_xticks([])
-        ax.set_yticks([])
+    plot_maps(axes, maps["map_pos"], maps["map_cos"], maps["map_sin"], maps["map_width"], "Q (network pixels)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)

@@ -13,7 +13,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from hrg_jax import grasp as hgrasp
 from hrg_jax.data import preprocess
