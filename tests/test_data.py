@@ -9,7 +9,7 @@ from hrg_jax.data import Loader, build_dataset
 from hrg_jax.data.augment import Augmentation, rot90_image, rot90_rects
 from hrg_jax.data.jacquard import JacquardSource, format_grasps, parse_grasps, split_by_object
 from hrg_jax.data.loader import pad_grasps
-from hrg_jax.data.preprocess import normalise_depth, prepare
+from hrg_jax.data.preprocess import fill_depth_holes, normalise_depth, prepare
 from hrg_jax.grasp import draw_targets
 
 
@@ -151,7 +151,8 @@ def test_validation_batches_are_unaugmented_and_ordered(tiny_synthetic):
     idx = np.concatenate([b["index"] for b in batches])
     assert np.array_equal(idx, val.dataset.indices)
     s = val.dataset.source.load(int(idx[0]))
-    depth = cv2.resize(s.depth, (48, 48), interpolation=cv2.INTER_AREA)
+    # The pipeline's order: holes (here rays past the horizon of a steep view) filled, then resized.
+    depth = cv2.resize(fill_depth_holes(s.depth), (48, 48), interpolation=cv2.INTER_AREA)
     np.testing.assert_allclose(batches[0]["image"][0, ..., 0], normalise_depth(depth), atol=1e-5)
 
 
