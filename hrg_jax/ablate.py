@@ -79,12 +79,12 @@ PRESETS: dict[str, GridSpec] = {
         image_size=96, batch_size=16, epochs=8, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
         synthetic_height_max=0.55, eval_every=1)),
-    # Domain randomisation: the quick preset's data and optimiser, 1200 scenes, 10 epochs, 2 seeds;
+    # Domain randomisation: the quick preset's data and optimiser, 1200 scenes, 20 epochs, 2 seeds;
     # give the real samples with --real cornell=DIR --real jacquard=DIR.
     "realism": GridSpec(_REALISM_ARMS, ["d"], [0, 1], dict(
-        image_size=96, batch_size=16, epochs=10, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
+        image_size=96, batch_size=16, epochs=20, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
-        synthetic_height_max=0.55, eval_every=5)),
+        synthetic_height_max=0.55, eval_every=10)),
     # The paper's comparison: 10 epochs at 224 (§III-E, Fig. 4d), for a machine with a GPU.
     "paper10": GridSpec(_PAPER_ARMS, ["rgbd"], [0, 1, 2], dict(image_size=224, batch_size=32, epochs=10)),
 }
