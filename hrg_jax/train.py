@@ -14,6 +14,7 @@ import csv
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -492,8 +493,10 @@ def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
         if diff:
             raise ValueError(f"{path}: this workdir was made with a different config ({', '.join(diff)} differ); "
                              "use a new --workdir or the same flags")
-    if write:
-        path.write_text(text + "\n")
+    if write:  # atomically: another process of the run may be reading it right now
+        tmp = path.with_name(f".config.json.{os.getpid()}.tmp")
+        tmp.write_text(text + "\n")
+        os.replace(tmp, path)
 
 
 def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per_px: float | None = None) -> None:
