@@ -4,13 +4,15 @@ Modules: robot (Panda MJCF from the MDH table, MDH forward kinematics), env (sce
 randomisation -> batched mjx.Model + in_axes, pure reset/physics step, success), controller
 (DLS IK, Cartesian servo, plans: oracle, merge latest/most reliable), camera (mjx.ray depth,
 training preprocessing, network -> world plan, follow/entropy viewpoint rules), rollout (one
-jit: vmap(envs) x scan(views x control) x scan(physics), sharded over local devices), native
+jit: vmap(envs) x scan(attempts) x scan(views x control) x scan(physics), sharded over local
+devices), tasks (paper §IV: clearing rounds, objects moved by a hand or a conveyor), native
 (the same episodes on mujoco.rollout), sweep (CLI), render (--render videos).
 
 Limits, stated plainly:
-- Every env of a batch holds cfg.num_objects *boxes* (one mjx.Model structure per batch);
-  sizes, poses and friction come per env from hrg_jax.scenes (kinds=("box",)). The
-  generator's spheres, capsules, prisms and L/T shapes are not simulated yet.
+- Every env of a batch holds cfg.num_objects objects of the slots' kinds (one mjx.Model
+  structure per batch: slot k the same kind in every env); sizes, poses and friction come per
+  env from hrg_jax.scenes. Mesh-based kinds (prism, wedge, and the irregular kinds but U) are
+  not simulated: MJX fixes mesh vertices when the model goes to the device.
 - Link inertias are approximate (published identification values, diagonal only).
 - --viewpoint entropy is a simplified active-perception rule: the descent steers toward the
   centroid of high-quality, low-entropy Q, not Multi-View Picking's information-gain search.

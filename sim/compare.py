@@ -25,7 +25,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m sim.compare", description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", action="append", required=True, metavar="NAME=DIR",
                     help="a model to compare (exported model dir or training workdir); repeat")
-    ap.add_argument("--modes", nargs="+", default=["closed", "open"], choices=("closed", "open", "oracle"))
+    ap.add_argument("--modes", nargs="+", default=["closed", "open"], choices=("closed", "open", "oracle", "oracle-open"))
     ap.add_argument("--heights", nargs="+", type=float, default=[0.3, 0.55], help="near and far z_max (m)")
     ap.add_argument("--objects", nargs="+", type=int, default=[1, 3])
     ap.add_argument("--kinds", default="box", help="object kinds per slot, as sim.sweep --kinds")

@@ -15,10 +15,16 @@ from mujoco import mjx
 from sim import controller, robot
 
 
-# Object kinds the simulator builds: those of hrg_jax.scenes made of primitive parts. The
-# generator's "prism" and "wedge" are convex meshes, whose vertices MJX fixes when the model is
-# put on the device, so one batched model cannot give each env its own mesh size.
-SIM_KINDS: tuple[str, ...] = ("box", "sphere", "capsule_lying", "capsule_standing", "L", "T")
+# Object kinds the simulator builds: those of hrg_jax.scenes made of primitive parts (the
+# irregular "U" channel is three boxes). The generator's "prism", "wedge" and the other
+# irregular kinds (blob, rock, rock_cluster, extrusion, mug, bowl, pan) and user meshes are
+# convex meshes, whose vertices MJX fixes when the model is put on the device, so one batched
+# model cannot give each env its own mesh size.
+SIM_KINDS: tuple[str, ...] = ("box", "sphere", "capsule_lying", "capsule_standing", "L", "T", "U")
+MESH_KINDS_MSG = ("mesh-based kinds (prism, wedge, blob, rock, rock_cluster, extrusion, mug, bowl, pan, "
+                  "mesh:*) are not simulated: MJX fixes mesh vertices when the model goes to the device, "
+                  "so one batched model cannot vary them per env")
+TASKS: tuple[str, ...] = ("grasp", "clear")
 REST_Z = 1e-3  # object body frames (their bottoms) start this far above the table
 
 # Model fields that differ between envs, and the rows they live in (object geoms, bodies, dofs).
@@ -67,11 +73,23 @@ class SimConfig:
     density: float = 500.0  # kg/m^3: 8-120 g objects
     workspace_half: float = 0.12  # object centres within +-w of the workspace centre
     max_contact_points: int = -1  # a cap below the real count made MJX grasps slip (issue 6)
+    # tasks (paper §IV): "grasp" one attempt; "clear" repeats attempts until the table is
+    # clear, max_failures consecutive failures or `attempts` attempts (VGN's clutter removal)
+    task: str = "grasp"
+    attempts: int = 1  # attempts per env (clear); 1 for grasp
+    max_failures: int = 2
+    move_steps: int = 5  # control steps a hand takes to displace an object (--move, 0.2 s)
 
     def __post_init__(self) -> None:
         bad = [k for k in self.kinds if k not in SIM_KINDS]
         if not self.kinds or bad:
-            raise ValueError(f"SimConfig.kinds: {bad or 'empty'} not simulated; choose from {SIM_KINDS}")
+            raise ValueError(f"SimConfig.kinds: {bad or 'empty'} not simulated; choose from {SIM_KINDS} "
+                             f"({MESH_KINDS_MSG})")
+        if self.task not in TASKS:
+            raise ValueError(f"SimConfig.task: {self.task!r}; choose from {TASKS}")
+        if self.attempts < 1 or self.max_failures < 1 or (self.task == "grasp" and self.attempts != 1):
+            raise ValueError(f"SimConfig: attempts {self.attempts} and max_failures {self.max_failures} must be "
+                             ">= 1 (task 'grasp': exactly one attempt)")
         if self.steps_per_view <= 0:
             lowest = controller.MIN_TCP_Z + self.pregrasp_offset  # the lowest pre-grasp height
             steps = math.ceil((self.start_height - lowest) / (self.approach_speed * self.control_dt))
@@ -111,6 +129,10 @@ class Params:
     xy: jax.Array  # [K, 2] object positions on the table
     yaw: jax.Array  # [K]
     grasp: jax.Array  # [K, 5] an antipodal grasp in the object frame: x, y, z, yaw, opening
+    # object motion during the descent (sim.tasks.draw_motion; zeros: objects stay put)
+    move_t: jax.Array  # [A, K] control step of the descent at which a hand starts moving each object
+    move_d: jax.Array  # [A, K, 2] its displacement (m), spread over cfg.move_steps control steps
+    drift: jax.Array  # [K, 2] constant sliding velocity during the descent (m/s, conveyor)
 
 
 @struct.dataclass
@@ -309,8 +331,12 @@ def _place(rng: np.random.Generator, sc: Any, others: list, tries: int = 60) -> 
     return None
 
 
-def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0) -> Params:
-    """Params of envs start..start+num_envs-1: each env's scene compiled by MuJoCo, its object rows read back."""
+def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0, *, move: float = 0.0,
+                       drift: float = 0.0) -> Params:
+    """Params of envs start..start+num_envs-1: each env's scene compiled by MuJoCo, its object rows
+    read back; object motion (--move D m, --drift V m/s) drawn per env by sim.tasks.draw_motion."""
+    from sim import tasks
+
     scenes_ = env_scenes(seed, num_envs, cfg, start)
     template_idx = object_index(build_model(cfg), cfg)
     rows: dict[str, list] = {f: [] for f in RANDOMISED_FIELDS}
@@ -327,4 +353,6 @@ def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0)
         yaw.append([o.yaw for o in objs])
         grasp.append([oracle_grasp(o, sc) for o in objs])
     f32 = lambda a: jnp.asarray(np.asarray(a), jnp.float32)
-    return Params({f: f32(v) for f, v in rows.items()}, f32(xy), f32(yaw), f32(grasp))
+    move_t, move_d, drift_v = tasks.draw_motion(seed, num_envs, cfg, move, drift, start)
+    return Params({f: f32(v) for f, v in rows.items()}, f32(xy), f32(yaw), f32(grasp),
+                  jnp.asarray(move_t, jnp.int32), f32(move_d), f32(drift_v))

@@ -18,6 +18,7 @@ from sim import camera as cam
 from sim import controller as C
 from sim import env as E
 from sim import robot
+from sim import tasks as T
 from sim.rollout import Perception, outcome
 
 SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -104,13 +105,54 @@ class NativeBatch:
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
             if perception.kind == "oracle":
-                b = perception.body
-                obs.append((d.xpos[b].copy(), d.xmat[b].reshape(3, 3).copy()))
+                b = list(perception.bodies or (perception.body,))
+                obs.append((d.xpos[b].copy(), d.xmat[b].reshape(-1, 3, 3).copy()))
             else:
                 cid = m.camera(cam.CAMERA).id
                 obs.append((cam.depth_native(m, d, cid, intr), d.cam_xpos[cid].copy(),
                             d.cam_xmat[cid].reshape(3, 3).copy()))
         return jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x), jnp.float32), *obs)
+
+    @property
+    def qvel(self) -> np.ndarray:
+        """Joint velocities [B, nv] (a view into the state)."""
+        nq = self.models[0].nq
+        return self.state[:, 1 + nq:1 + nq + self.models[0].nv]
+
+    def heights(self) -> np.ndarray:
+        """Object z positions [B, K]."""
+        return self.qpos[:, self.qadr + 2].copy()
+
+    def start_attempt(self, q_start: np.ndarray) -> None:
+        """Arm at the start pose, fingers open, at rest; object heights recorded (as sim.tasks.arm_at_start)."""
+        keep = self.failed  # a failed env stays frozen
+        qpos, qvel = self.qpos, self.qvel
+        qpos[~keep, :7] = q_start
+        qpos[~keep, 7:9] = robot.FINGER_MAX
+        qvel[~keep, :9] = 0.0
+        self.z0 = self.heights()
+
+    def shift(self, delta: np.ndarray) -> None:
+        """Move each object's x, y by delta [B, K, 2] (sim.tasks.shift_objects)."""
+        for j in range(2):
+            self.qpos[:, self.qadr + j] += delta[..., j]
+
+    def park(self, lifted: np.ndarray) -> None:
+        """Lifted objects [B, K] at rest at their parking spots (sim.tasks.park_objects)."""
+        qpos, qvel = self.qpos, self.qvel
+        for k, a in enumerate(self.qadr):
+            rows = lifted[:, k]
+            spot = [T.PARK_XY[0] + T.PARK_STEP * k, T.PARK_XY[1], 1e-3, 1.0, 0.0, 0.0, 0.0]
+            qpos[rows, a:a + 7] = spot
+            qvel[np.ix_(rows, self.index.dofs[6 * k:6 * k + 6])] = 0.0
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(state, failed, z0) copies, to restore envs whose round has ended."""
+        return self.state.copy(), self.failed.copy(), self.z0.copy()
+
+    def restore(self, snap: tuple[np.ndarray, np.ndarray, np.ndarray], keep: np.ndarray) -> None:
+        """Put back the snapshot of envs `keep` [B] (finished rounds: they stay as they were)."""
+        self.state[keep], self.failed[keep], self.z0[keep] = snap[0][keep], snap[1][keep], snap[2][keep]
 
     def close(self) -> None:
         """Stop the thread pool."""
@@ -130,20 +172,47 @@ def _jitted(cfg: E.SimConfig, perception: Perception) -> tuple[Any, ...]:
     phase_b = jax.jit(jax.vmap(lambda c, q, g, r: C.control_step(c, q, g, r, r, max_psi)))
     init_b = jax.jit(jax.vmap(C.initial_ctrl))
     sched_b = jax.jit(jax.vmap(lambda b: C.final_schedule(cfg, b)))
-    return plan_b, merge_b, approach_b, phase_b, init_b, sched_b
+    delta_b = jax.jit(jax.vmap(lambda mt, md, dr, t, mv: T.motion_delta(mt, md, dr, t, mv, cfg.move_steps, dt),
+                               in_axes=(0, 0, 0, None, 0)))
+    return plan_b, merge_b, approach_b, phase_b, init_b, sched_b, delta_b
 
 
 def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
                perception: Perception, net: Any = None, *, intr: Any = None,
                open_loop: bool = False, on_step: Any = None) -> dict[str, np.ndarray]:
-    """The episode of sim.rollout.make_episode with C physics; returns the same outcome dict.
-    on_step(batch, ctrl), if given, is called after every control step (used by sim.render)."""
+    """The episode of sim.rollout.make_episode (one grasp or a clearing round) with C physics;
+    returns the same outcome dict. on_step(batch, ctrl), if given, is called after every
+    control step (used by sim.render)."""
     batch = NativeBatch(cfg, mj, params, q_start)
-    plan_b, merge_b, approach_b, phase_b, init_b, sched_b = _jitted(cfg, perception)
+    n, k = len(batch.models), len(batch.qadr)
+    try:
+        if cfg.task == "grasp":
+            ctrl, q_cmd = _attempt(batch, cfg, params, q_start, perception, net, intr, open_loop, 0,
+                                   np.ones((n, k), bool), on_step)
+            return jax.device_get(jax.vmap(lambda s, c: outcome(s, c, batch.qadr, cfg))(_state(batch, q_cmd), ctrl))
+        return _round(batch, cfg, params, q_start, perception, net, intr, open_loop, on_step)
+    finally:
+        batch.close()
+
+
+def _state(batch: NativeBatch, q_cmd: jax.Array) -> E.State:
+    """The native state as the E.State the shared outcome functions read (qpos only)."""
     n = len(batch.models)
+    return E.State(_Qpos(jnp.asarray(batch.qpos, jnp.float32)), q_cmd, jnp.zeros(n),
+                   jnp.asarray(batch.z0, jnp.float32), jnp.asarray(batch.failed))
+
+
+def _attempt(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np.ndarray, perception: Perception,
+             net: Any, intr: Any, open_loop: bool, a: int, moving: np.ndarray,
+             on_step: Any) -> tuple[C.CtrlState, jax.Array]:
+    """One attempt of every env of the batch (sim.rollout.make_attempt): (ctrl, q_cmd)."""
+    plan_b, merge_b, approach_b, phase_b, init_b, sched_b, delta_b = _jitted(cfg, perception)
+    n = len(batch.models)
+    batch.start_attempt(np.asarray(q_start))
     q_cmd = jnp.tile(jnp.asarray(q_start, jnp.float32), (n, 1))
     ctrl = init_b(q_cmd)
     look = ctrl.cart[:, :2]
+    move_t, move_d = params.move_t[:, a], params.move_d[:, a]
 
     def perceive(ctrl: C.CtrlState, look: jax.Array) -> tuple[C.CtrlState, jax.Array]:
         plan, look_new = plan_b(batch.observe(perception, intr), params, net)
@@ -153,10 +222,15 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
     batch.step(np.asarray(q_cmd), opened)  # the settling control step of sim.rollout
     if open_loop:
         ctrl, look = perceive(ctrl, look)
-    for _ in range(cfg.views):
+    still = bool(np.any(params.move_d)) or bool(np.any(params.drift))
+    for v in range(cfg.views):
         if not open_loop:
             ctrl, look = perceive(ctrl, look)
-        for _ in range(cfg.steps_per_view):
+        for s in range(cfg.steps_per_view):
+            if still:  # --move / --drift (sim.tasks.motion_delta)
+                delta = delta_b(move_t, move_d, params.drift, v * cfg.steps_per_view + s,
+                                  moving & ~batch.failed[:, None])
+                batch.shift(np.asarray(delta, np.float64))
             ctrl, q_cmd = approach_b(ctrl, q_cmd, look)
             batch.step(np.asarray(q_cmd), opened)
             if on_step is not None:
@@ -167,7 +241,37 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
         batch.step(np.asarray(q_cmd), np.asarray(grips[:, t]))
         if on_step is not None:
             on_step(batch, ctrl)
-    batch.close()
-    state = E.State(_Qpos(jnp.asarray(batch.qpos, jnp.float32)), q_cmd, jnp.zeros(n),
-                    jnp.asarray(batch.z0, jnp.float32), jnp.asarray(batch.failed))
-    return jax.device_get(jax.vmap(lambda s, c: outcome(s, c, batch.qadr, cfg))(state, ctrl))
+    return ctrl, q_cmd
+
+
+def _round(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np.ndarray, perception: Perception,
+           net: Any, intr: Any, open_loop: bool, on_step: Any) -> dict[str, np.ndarray]:
+    """A clearing round of every env (sim.rollout.make_episode, task "clear"), attempt after attempt."""
+    from sim.rollout import clear_step, round_outcome
+
+    n, k = len(batch.models), len(batch.qadr)
+    r = jax.vmap(lambda _: T.new_round(k))(jnp.arange(n))
+    tcp0 = robot.fk(jnp.asarray(q_start, jnp.float32))[0]
+    step_b = jax.jit(jax.vmap(lambda r, after, c: clear_step(cfg, batch.index, r, after, c, tcp0)))
+    logs: dict[str, list] = {"active": [], "success": [], "removed": [], "grasp_xyz": []}
+    for a in range(cfg.attempts):
+        active = ~np.asarray(r.done)
+        if not active.any():  # every round has ended: the remaining attempts change nothing
+            for key, v in (("active", False), ("success", False), ("removed", -1)):
+                logs[key].append(np.full(n, v))
+            logs["grasp_xyz"].append(np.full((n, 3), np.nan, np.float32))
+            continue
+        snap = batch.snapshot()
+        ctrl, q_cmd = _attempt(batch, cfg, params, q_start, perception, net, intr, open_loop, a,
+                               ~np.asarray(r.removed), on_step)
+        r, act, ok, lifted = jax.device_get(step_b(r, _state(batch, q_cmd), ctrl))
+        batch.park(np.asarray(lifted))
+        batch.restore(snap, ~np.asarray(act))
+        logs["active"].append(np.asarray(act))
+        logs["success"].append(np.asarray(ok))
+        logs["removed"].append(np.where(lifted.any(1), lifted.argmax(1), -1))
+        logs["grasp_xyz"].append(np.asarray(ctrl.best.xyz))
+    state = _state(batch, jnp.zeros((n, 7)))
+    out = jax.device_get(jax.vmap(lambda s, rr: round_outcome(s, rr, batch.qadr))(state, r))
+    out["obj_xy"] = batch.qpos[:, (batch.qadr[:, None] + np.arange(2)).ravel()].reshape(n, k, 2)
+    return out | {f"log_{key}": np.stack(v, 1) for key, v in logs.items()}

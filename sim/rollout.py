@@ -6,7 +6,7 @@ import hashlib
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -18,6 +18,7 @@ from mujoco import mjx
 from sim import controller as C
 from sim import env as E
 from sim import robot
+from sim import tasks as T
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,22 +28,31 @@ class Perception:
 
     observe_mjx: Callable[[mjx.Model, mjx.Data], Any]
     plan: Callable[[Any, E.Params, Any], tuple[C.Plan, jax.Array]]
-    body: int  # oracle target body (object 0)
+    body: int  # object 0's body
     kind: str  # "oracle" | "network"
     key: str = ""  # everything that shapes the traced program (keys the exported-program cache)
+    bodies: tuple[int, ...] = ()  # oracle: every object's body, in slot order
 
 
-def oracle_perception(body: int) -> Perception:
-    """Plans from the true pose of object 0 (--mode oracle: a ceiling, and for tests)."""
+def oracle_perception(bodies: int | Sequence[int]) -> Perception:
+    """Plans from the true pose of the first object still on the table that has a grasp
+    (--mode oracle: a ceiling, and for tests); with every object present, object 0."""
+    bodies = (int(bodies),) if np.ndim(bodies) == 0 else tuple(int(b) for b in bodies)
+    rows = np.asarray(bodies)
 
     def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
-        return d.xpos[body], d.xmat[body]
+        return d.xpos[rows], d.xmat[rows].reshape(-1, 3, 3)
 
     def plan(obs: tuple[jax.Array, jax.Array], params: E.Params, _: Any) -> tuple[C.Plan, jax.Array]:
-        p = C.oracle_plan(obs[0], obs[1], params.grasp[0])
+        pos, mat = obs
+        grasp = params.grasp[: len(bodies)]
+        ok = T.on_table(pos[:, :2]) & jnp.all(jnp.isfinite(grasp), axis=-1)
+        k = jnp.argmax(ok)  # the first candidate in slot order
+        p = C.oracle_plan(pos[k], mat[k], grasp[k])
+        p = p.replace(valid=p.valid & ok[k], quality=jnp.where(ok[k], p.quality, -1.0))
         return p, p.xyz[:2]
 
-    return Perception(observe, plan, body, "oracle", f"oracle body={body}")
+    return Perception(observe, plan, bodies[0], "oracle", f"oracle bodies={bodies}", bodies)
 
 
 # jitted so its two call sites (descent, final phases) share one trace of mjx.step: halves
@@ -50,18 +60,34 @@ def oracle_perception(body: int) -> Perception:
 physics = jax.jit(E.physics_step, static_argnums=(4,))
 
 
-def make_episode(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, *,
-                 open_loop: bool = False) -> Callable[..., dict[str, jax.Array]]:
-    """Pure single-env episode fn(model, params, q_start, net_args) -> outcome dict."""
+def _index(objects: E.ObjectIndex | np.ndarray) -> E.ObjectIndex:
+    """An ObjectIndex from an index or bare qpos addresses (enough for the one-grasp task)."""
+    if isinstance(objects, E.ObjectIndex):
+        return objects
+    none = np.zeros(0, np.int64)
+    return E.ObjectIndex(none, none, none, np.asarray(objects))
+
+
+def make_attempt(cfg: E.SimConfig, idx: E.ObjectIndex, perception: Perception, *,
+                 open_loop: bool = False) -> Callable[..., tuple[E.State, C.CtrlState, jax.Array]]:
+    """Pure single-env attempt fn(model, params, state, q_start, net, a, moving) -> (state, ctrl,
+    view_xyz): start at z_max, perceive, descend (objects moving as params.move_*[a], drift),
+    align, close, lift, hold. moving [K]: the objects still on the table."""
     dt = cfg.control_dt
     fast = cfg.approach_speed * dt
     max_psi = C.MAX_PSI_RATE * dt
+    qadr = idx.qadr
 
-    def episode(m: mjx.Model, params: E.Params, q_start: jax.Array, net: Any) -> dict[str, jax.Array]:
-        state = E.reset(m, params, q_start, qadr)
+    def attempt(m: mjx.Model, params: E.Params, state: E.State, q_start: jax.Array, net: Any,
+                a: jax.Array, moving: jax.Array) -> tuple[E.State, C.CtrlState, jax.Array]:
+        qpos, qvel = T.arm_at_start(state.data.qpos, state.data.qvel, q_start)
+        opened = jnp.asarray(robot.FINGER_MAX)
+        state = state.replace(data=state.data.replace(qpos=qpos, qvel=qvel), q_cmd=q_start, grip=opened,
+                              obj_z0=E.object_heights(state, qadr))
         # one settling control step at the start pose (also computes the first viewpoint's poses)
-        state = physics(m, state, q_start, jnp.asarray(robot.FINGER_MAX), cfg.substeps)
+        state = physics(m, state, q_start, opened, cfg.substeps)
         ctrl = C.initial_ctrl(q_start)
+        move_t, move_d = params.move_t[a], params.move_d[a]
 
         def control(carry: tuple, goal: jax.Array, rate: float, grip: jax.Array) -> tuple:
             state, ctrl = carry
@@ -72,35 +98,91 @@ def make_episode(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, *,
             plan, look_new = perception.plan(perception.observe_mjx(m, state.data), params, net)
             return C.merge(ctrl, plan), jnp.where(plan.valid, look_new, look)
 
-        def approach(carry: tuple, _: None) -> tuple[tuple, None]:
+        def approach(carry: tuple, t: jax.Array) -> tuple[tuple, None]:
             state, ctrl, look = carry
+            # --move / --drift: the hand (or conveyor) moves the objects in the physics state
+            delta = T.motion_delta(move_t, move_d, params.drift, t, moving & ~state.failed, cfg.move_steps, dt)
+            state = state.replace(data=state.data.replace(qpos=T.shift_objects(state.data.qpos, delta, qadr)))
             goal = C.approach_goal(ctrl, look, cfg.pregrasp_offset)
-            state, ctrl = control((state, ctrl), goal, fast, jnp.asarray(robot.FINGER_MAX))
+            state, ctrl = control((state, ctrl), goal, fast, opened)
             return (state, ctrl, look), None
 
-        def view(carry: tuple, _: None) -> tuple[tuple, jax.Array]:
+        def view(carry: tuple, v: jax.Array) -> tuple[tuple, jax.Array]:
             state, ctrl, look = carry
             if not open_loop:  # paper §III-C: call the network again at each new viewpoint
                 ctrl, look = perceive(state, ctrl, look)
-            carry, _ = jax.lax.scan(approach, (state, ctrl, look), None, length=cfg.steps_per_view)
+            steps = v * cfg.steps_per_view + jnp.arange(cfg.steps_per_view)
+            carry, _ = jax.lax.scan(approach, (state, ctrl, look), steps)
             return carry, ctrl.latest.xyz
 
         look = ctrl.cart[:2]
-        if open_loop:  # --mode open: predict once at z_max, then execute blind
+        if open_loop:  # --mode open / oracle-open: predict once at z_max, then execute blind
             ctrl, look = perceive(state, ctrl, look)
-        (state, ctrl, _), view_xyz = jax.lax.scan(view, (state, ctrl, look), None, length=cfg.views)
+        (state, ctrl, _), view_xyz = jax.lax.scan(view, (state, ctrl, look), jnp.arange(cfg.views))
 
         goals, rates, grips = C.final_schedule(cfg, ctrl.best)
         final = lambda c, x: (control(c, *x), None)
-        carry = jax.lax.scan(final, (state, ctrl), (goals, rates, grips))[0]
-        state, ctrl = carry
-        return outcome(state, ctrl, qadr, cfg) | {"view_xyz": view_xyz}
+        state, ctrl = jax.lax.scan(final, (state, ctrl), (goals, rates, grips))[0]
+        return state, ctrl, view_xyz
+
+    return attempt
+
+
+def attempt_steps(cfg: E.SimConfig) -> int:
+    """Control steps of one attempt (the settling step included)."""
+    return 1 + cfg.episode_steps
+
+
+def clear_step(cfg: E.SimConfig, idx: E.ObjectIndex, r: T.Round, after: E.State,
+               ctrl: C.CtrlState, q_start_tcp: jax.Array) -> tuple[T.Round, jax.Array, jax.Array, jax.Array]:
+    """Bookkeeping after one attempt of a clearing round (shared by both physics paths):
+    (round, active, success, lifted [K]); `after` still holds the lifted objects."""
+    active = ~r.done
+    ok = E.success(after, idx.qadr, cfg)
+    lifted = T.lifted_objects(E.object_heights(after, idx.qadr), after.obj_z0, ok, r.removed, cfg.success_height)
+    seconds = T.attempt_time(attempt_steps(cfg), cfg.control_dt, ctrl.cart[:3], q_start_tcp, cfg.approach_speed)
+    new = T.advance(r, ok, lifted, after.failed, seconds, cfg.max_failures)
+    return T.select(active, new, r), active, ok & active, lifted & active
+
+
+def make_episode(cfg: E.SimConfig, objects: E.ObjectIndex | np.ndarray, perception: Perception, *,
+                 open_loop: bool = False) -> Callable[..., dict[str, jax.Array]]:
+    """Pure single-env episode fn(model, params, q_start, net_args) -> outcome dict: one grasp
+    (cfg.task "grasp"; objects may be the qpos addresses alone) or a clearing round, a scan over
+    cfg.attempts attempts ("clear", objects an ObjectIndex)."""
+    idx = _index(objects)
+    if cfg.task == "clear" and len(idx.dofs) != 6 * len(idx.qadr):
+        raise ValueError("task 'clear' needs the ObjectIndex (sim.env.object_index), not bare qpos addresses")
+    attempt = make_attempt(cfg, idx, perception, open_loop=open_loop)
+    qadr, dofs = idx.qadr, idx.dofs
+    k = len(qadr)
+
+    def episode(m: mjx.Model, params: E.Params, q_start: jax.Array, net: Any) -> dict[str, jax.Array]:
+        state = E.reset(m, params, q_start, qadr)
+        if cfg.task == "grasp":
+            state, ctrl, view_xyz = attempt(m, params, state, q_start, net, 0, jnp.ones(k, bool))
+            return outcome(state, ctrl, qadr, cfg) | {"view_xyz": view_xyz}
+        tcp0 = robot.fk(q_start)[0]
+
+        def one(carry: tuple, a: jax.Array) -> tuple[tuple, dict[str, jax.Array]]:
+            state, r = carry
+            after, ctrl, _ = attempt(m, params, state, q_start, net, a, ~r.removed)
+            r, active, ok, lifted = clear_step(cfg, idx, r, after, ctrl, tcp0)
+            qpos, qvel = T.park_objects(after.data.qpos, after.data.qvel, lifted, qadr, dofs)
+            after = after.replace(data=after.data.replace(qpos=qpos, qvel=qvel))
+            state = T.select(active, after, state)  # a finished round's env stays as it was
+            log = {"active": active, "success": ok, "removed": jnp.where(jnp.any(lifted), jnp.argmax(lifted), -1),
+                   "grasp_xyz": ctrl.best.xyz}
+            return (state, r), log
+
+        (state, r), log = jax.lax.scan(one, (state, T.new_round(k)), jnp.arange(cfg.attempts))
+        return round_outcome(state, r, qadr) | {f"log_{key}": v for key, v in log.items()}
 
     return episode
 
 
 def outcome(state: E.State, ctrl: C.CtrlState, qadr: np.ndarray, cfg: E.SimConfig) -> dict[str, jax.Array]:
-    """Per-env result of an episode (shared by the MJX and native paths)."""
+    """Per-env result of a one-grasp episode (shared by the MJX and native paths)."""
     dz = E.object_heights(state, qadr) - state.obj_z0
     best = ctrl.best
     return {
@@ -116,10 +198,18 @@ def outcome(state: E.State, ctrl: C.CtrlState, qadr: np.ndarray, cfg: E.SimConfi
     }
 
 
-def make_rollout(cfg: E.SimConfig, qadr: np.ndarray, perception: Perception, in_axes: Any, *,
+def round_outcome(state: E.State, r: T.Round, qadr: np.ndarray) -> dict[str, jax.Array]:
+    """Per-env result of a clearing round (shared by the MJX and native paths)."""
+    idx = jnp.asarray(qadr)[:, None] + jnp.arange(2)[None, :]
+    return {"success": jnp.all(r.removed), "failed": state.failed, "attempts": r.attempts,
+            "successes": r.successes, "removed": jnp.sum(r.removed), "times_removed": r.times_removed,
+            "sim_time": r.sim_time, "obj_xy": state.data.qpos[idx]}
+
+
+def make_rollout(cfg: E.SimConfig, objects: E.ObjectIndex | np.ndarray, perception: Perception, in_axes: Any, *,
                  open_loop: bool = False) -> Callable[..., dict[str, jax.Array]]:
     """The whole batch as one jitted fn(batched_model, params[B], q_start, net_args)."""
-    episode = make_episode(cfg, qadr, perception, open_loop=open_loop)
+    episode = make_episode(cfg, objects, perception, open_loop=open_loop)
     return jax.jit(jax.vmap(episode, in_axes=(in_axes, 0, None, None)))
 
 
@@ -228,7 +318,7 @@ def compile_rollout(cfg: E.SimConfig, template: mujoco.MjModel, qadr: np.ndarray
         lowered = jax.jit(exported.call).lower(*leaves)
         status = "hit"
     else:
-        fn = make_rollout(cfg, qadr, perception, in_axes, open_loop=open_loop)
+        fn = make_rollout(cfg, E.object_index(template, cfg), perception, in_axes, open_loop=open_loop)
         flat = jax.jit(lambda *xs: fn(*jax.tree_util.tree_unflatten(treedef, xs)))
         if path is None:
             lowered = flat.lower(*leaves)
