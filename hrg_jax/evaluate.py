@@ -1,6 +1,6 @@
 """Evaluate a training workdir or an exported/converted model with the exact batched metric.
 
-Accuracy (top-1 and top-n, REFERENCE §2) on a chosen split, ms per image after compile,
+Accuracy (top-1 and top-n, docs/FACTS.md §2) on a chosen split, ms per image after compile,
 `results.json` and a one-line summary; Cornell 5-fold averages from fold workdirs; optional
 figures of predictions and maps as in the paper's figures.
 """

@@ -16,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# REFERENCE §1: width target = opening in pixels, clipped to [0, 150], divided by 150
+# docs/FACTS.md §1: width target = opening in pixels, clipped to [0, 150], divided by 150
 # (GG-CNN, HRG-Net). Recorded with each checkpoint so a model is decoded with its own scale.
 WIDTH_SCALE = 150.0
 
-# REFERENCE §1: post-processing of the network maps.
+# docs/FACTS.md §1: post-processing of the network maps.
 Q_SIGMA = 2.0
 WIDTH_SIGMA = 1.0
 MIN_DISTANCE = 20
@@ -85,7 +85,7 @@ def draw_targets(
 ) -> dict[str, np.ndarray]:
     """Target maps ``pos, cos, sin, width`` (float32 [H, W]) from rectangles ``[G, 5]``.
 
-    REFERENCE §1: each rectangle fills its centre third (same centre and angle, length/3,
+    docs/FACTS.md §1: each rectangle fills its centre third (same centre and angle, length/3,
     same jaw width) with Q=1, cos 2θ, sin 2θ and length/width_scale clipped to [0, 1]; later
     rectangles overwrite earlier ones. A pixel is filled when its centre lies inside (edges
     included); the centre pixel is always filled, so even a tiny rectangle leaves a peak.
@@ -163,7 +163,7 @@ def decode_with_scores(
 ) -> Decoded:
     """Decode one image's maps [H, W] into its best ``max_grasps`` rectangles (pure, jit/vmap).
 
-    REFERENCE §1: smooth Q (sigma 2), cos/sin (sigma 2) and width (sigma 1); angle =
+    docs/FACTS.md §1: smooth Q (sigma 2), cos/sin (sigma 2) and width (sigma 1); angle =
     atan2(sin, cos)/2 of the smoothed maps (smoothing the angle itself breaks at the wrap);
     peaks are local maxima of Q over a (2d+1)^2 window above ``threshold``, taken greedily in
     order of Q with no two closer than ``min_distance`` (Chebyshev). Rectangle length = width

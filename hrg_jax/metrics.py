@@ -1,4 +1,4 @@
-"""The rectangle metric of Cornell and Jacquard, exact and batched (REFERENCE §2).
+"""The rectangle metric of Cornell and Jacquard, exact and batched (docs/FACTS.md §2).
 
 ``rect_iou`` computes the exact Jaccard index of two rotated rectangles with Green's
 theorem over the clipped boundary: the area of A∩B is the sum of the signed areas swept by
@@ -133,7 +133,7 @@ def grasp_correct(
     """Per image of a padded batch: does any valid prediction match any valid ground truth?
 
     ``pred [N, P, 5]``, ``pred_valid [N, P]``, ``gt [N, G, 5]``, ``gt_valid [N, G]`` ->
-    ``[N]`` bool. REFERENCE §2: wrapped angle difference <= 30° and IoU > 0.25 (strict).
+    ``[N]`` bool. docs/FACTS.md §2: wrapped angle difference <= 30° and IoU > 0.25 (strict).
     An image with no valid prediction is wrong; non-finite rectangles never match.
     """
     pred = jnp.asarray(pred, jnp.float32)

@@ -51,7 +51,7 @@ def scene_kinds(spec: str, mesh_dir: str | None = None) -> tuple[str, ...]:
 
 
 def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:
-    """(train, validation) GraspDatasets of the config (REFERENCE §3 splits)."""
+    """(train, validation) GraspDatasets of the config (docs/FACTS.md §3 splits)."""
     data_dir = synthetic_dir(cfg, workdir) if cfg.dataset == "synthetic" else cfg.data_dir
     kind = "jacquard" if cfg.dataset == "synthetic" else cfg.dataset  # built-in data is in Jacquard format
     depth = cfg.depth

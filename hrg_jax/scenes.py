@@ -11,7 +11,7 @@ objects (IRREGULAR_KINDS, built in hrg_jax.shapes) and, with ``SceneConfig.mesh_
 meshes ("mesh" draws one of the library at random, "mesh:<name>" a given one; see
 shapes.load_mesh_library). The default kinds are PRIMITIVE_KINDS + IRREGULAR_KINDS.
 ``grasp_candidates`` gives top-down antipodal grasps for a parallel-jaw gripper (Franka
-hand, REFERENCE §8): analytic per primitive, from hrg_jax.labeller's ray casting for every
+hand, docs/FACTS.md §8): analytic per primitive, from hrg_jax.labeller's ray casting for every
 other kind (or for all with ``labeller="geometric"``), then one gripper collision filter.
 """
 from __future__ import annotations
@@ -49,7 +49,7 @@ class SceneConfig:
     density: float = 500.0
     table_half_size: tuple[float, float, float] = (0.8, 0.8, 0.02)
     table_rgba: tuple[float, float, float, float] = (0.55, 0.45, 0.35, 1.0)
-    # Gripper (Franka hand, REFERENCE §8) used to generate and filter grasps.
+    # Gripper (Franka hand, docs/FACTS.md §8) used to generate and filter grasps.
     gripper_max_opening: float = 0.08
     opening_margin: float = 0.006     # an opening must leave this much play
     jaw_sizes: tuple[float, ...] = (0.01, 0.02, 0.03)

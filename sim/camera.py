@@ -58,7 +58,7 @@ def sim_protocol(size: int) -> pcore.Protocol:
 
 
 def network_input(depth: jax.Array) -> jax.Array:
-    """[H, W] z-depth -> [H, W, 1] input, by the predictor's preprocessing (REFERENCE §4)."""
+    """[H, W] z-depth -> [H, W, 1] input, by the predictor's preprocessing (docs/FACTS.md §4)."""
     return pcore.network_input(depth, None, sim_protocol(depth.shape[0]))
 
 
@@ -109,7 +109,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
     """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan."""
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
-    min_distance = max(1, round(min_distance * intr.height / 224))  # 20 px at 224 (REFERENCE §1)
+    min_distance = max(1, round(min_distance * intr.height / 224))  # 20 px at 224 (docs/FACTS.md §1)
     protocol = sim_protocol(intr.height)
 
     def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -59,7 +59,7 @@ class SimConfig:
     lift_steps: int = 20
     hold_steps: int = 25  # 1 s hold at 40 ms per step (success rule, issue 6 §3)
     approach_speed: float = 0.3  # m/s, horizontal and vertical during the descent
-    final_speed: float = 0.1  # m/s in the final approach (Multi-View Picking: 0.05, REFERENCE §8)
+    final_speed: float = 0.1  # m/s in the final approach (Multi-View Picking: 0.05, docs/FACTS.md §8)
     pregrasp_offset: float = 0.05  # m above the grasp height at the last viewpoint
     lift_height: float = 0.15
     success_height: float = 0.08  # object >= 8 cm above its start after the hold

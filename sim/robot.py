@@ -1,4 +1,4 @@
-"""Franka Panda arm + hand in MJCF, written from Franka's published parameters (REFERENCE §8)."""
+"""Franka Panda arm + hand in MJCF, written from Franka's published parameters (docs/FACTS.md §8)."""
 from __future__ import annotations
 
 import math
@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# REFERENCE §8: Franka's modified-DH table (Craig convention), rows (a, d, alpha) for joints
+# docs/FACTS.md §8: Franka's modified-DH table (Craig convention), rows (a, d, alpha) for joints
 # 1..7 and the flange. Frame i = frame i-1 · RotX(alpha_i) · TransX(a_i) · RotZ(q_i) · TransZ(d_i).
 MDH: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.333, 0.0),
@@ -19,15 +19,15 @@ MDH: tuple[tuple[float, float, float], ...] = (
     (0.088, 0.0, math.pi / 2),
 )
 FLANGE_D = 0.107
-HAND_YAW = -math.pi / 4  # hand mounted on the flange rotated -pi/4 about z (REFERENCE §8)
-TCP_OFFSET = 0.103  # grasp point between the fingertips, beyond the flange (REFERENCE §8)
+HAND_YAW = -math.pi / 4  # hand mounted on the flange rotated -pi/4 about z (docs/FACTS.md §8)
+TCP_OFFSET = 0.103  # grasp point between the fingertips, beyond the flange (docs/FACTS.md §8)
 JOINT_LIMITS = np.array(
     [[-2.8973, 2.8973], [-1.7628, 1.7628], [-2.8973, 2.8973], [-3.0718, -0.0698],
      [-2.8973, 2.8973], [-0.0175, 3.7525], [-2.8973, 2.8973]]
 )
 READY_Q = np.array([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4])
-FINGER_MAX = 0.04  # each finger 0..0.04 m, 0.08 m opening (REFERENCE §8)
-GRASP_FORCE = 70.0  # N, continuous grasp force (REFERENCE §8)
+FINGER_MAX = 0.04  # each finger 0..0.04 m, 0.08 m opening (docs/FACTS.md §8)
+GRASP_FORCE = 70.0  # N, continuous grasp force (docs/FACTS.md §8)
 BASE_POS = (-0.5, 0.0, 0.0)  # arm base on the table, workspace centred at (0, 0)
 
 # Link masses (kg), centres of mass (m, link frame) and principal inertias (kg m^2): APPROXIMATE
@@ -42,10 +42,10 @@ LINK_INERTIALS: tuple[tuple[float, tuple[float, ...], tuple[float, ...]], ...] =
     (1.67, (0.0601, -0.0141, -0.0105), (0.0020, 0.0040, 0.0054)),
     (0.74, (0.0105, -0.0043, 0.0616), (0.0125, 0.0100, 0.0048)),
 )
-KP = (1000.0, 1000.0, 1000.0, 1000.0, 600.0, 600.0, 600.0)  # REFERENCE §8: gains 300-1000
+KP = (1000.0, 1000.0, 1000.0, 1000.0, 600.0, 600.0, 600.0)  # docs/FACTS.md §8: gains 300-1000
 KV = (80.0, 80.0, 80.0, 80.0, 40.0, 40.0, 40.0)
 
-# Collision bits (REFERENCE §8: only gripper/objects/table collide).
+# Collision bits (docs/FACTS.md §8: only gripper/objects/table collide).
 TABLE_BITS = (1, 6)   # contype, conaffinity
 OBJECT_BITS = (2, 7)
 GRIPPER_BITS = (4, 3)
@@ -69,7 +69,7 @@ def mdh_body_frame(a: float, d: float, alpha: float) -> tuple[np.ndarray, np.nda
 
 
 def _link_geoms(i: int) -> str:
-    """Visual-only capsules along each link (no contacts: REFERENCE §8 filtering)."""
+    """Visual-only capsules along each link (no contacts: docs/FACTS.md §8 filtering)."""
     a_next = MDH[i + 1][0] if i + 1 < len(MDH) else 0.0
     d_next, alpha_next = (MDH[i + 1][1], MDH[i + 1][2]) if i + 1 < len(MDH) else (FLANGE_D, 0.0)
     end = mdh_body_frame(a_next, d_next, alpha_next)[0]
@@ -156,13 +156,13 @@ def actuator_xml() -> str:
 
 
 def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_points: int = -1) -> str:
-    """Full MJCF: Panda, table plane at z = 0, objects, MJX settings from REFERENCE §8."""
+    """Full MJCF: Panda, table plane at z = 0, objects, MJX settings from docs/FACTS.md §8."""
     tc, ta = TABLE_BITS
     numeric = (
         f'<custom><numeric name="max_contact_points" data="{max_contact_points}"/></custom>'
         if max_contact_points > 0 else ""
     )
-    # Solver: 10 iterations and 10 line-search steps, not the 5/8 of REFERENCE §8's pick task.
+    # Solver: 10 iterations and 10 line-search steps, not the 5/8 of docs/FACTS.md §8's pick task.
     # With 5/8, MJX let network grasps of boxes slip during the lift that native MuJoCo held
     # with the same plan (open loop, 3 boxes, 400 envs: 74.8% vs 97.0%); with 10/10 on the
     # first 64 of those envs MJX 63/64, native 62/64, for ~20% more MJX time.
@@ -201,7 +201,7 @@ def _rot_z(theta: jax.Array | float) -> jax.Array:
 
 
 def fk(q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """World TCP position [3] and hand rotation [3,3] from the 7 arm joints (MDH, REFERENCE §8)."""
+    """World TCP position [3] and hand rotation [3,3] from the 7 arm joints (MDH, docs/FACTS.md §8)."""
     rot = jnp.eye(3)
     pos = jnp.asarray(BASE_POS, jnp.float32)
     for i, (a, d, alpha) in enumerate(MDH):

@@ -22,7 +22,7 @@ def test_grasp_counts_equal_file_lines(jacquard_dir):
 
 
 def test_angle_sign_puts_fingertips_off_the_object(jacquard_dir):
-    """REFERENCE §3 '-theta': with it the fingertips land beside the object far more often."""
+    """docs/FACTS.md §3 '-theta': with it the fingertips land beside the object far more often."""
     src = JacquardSource(jacquard_dir)
     off = {1: [], -1: []}
     for i in range(len(src)):

@@ -1,4 +1,4 @@
-"""Grasp representation: corners, target maps, decoding (paper §II-A, REFERENCE §1)."""
+"""Grasp representation: corners, target maps, decoding (paper §II-A, docs/FACTS.md §1)."""
 from __future__ import annotations
 
 import math

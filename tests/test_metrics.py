@@ -1,4 +1,4 @@
-"""The exact rectangle metric against shapely (REFERENCE §2)."""
+"""The exact rectangle metric against shapely (docs/FACTS.md §2)."""
 from __future__ import annotations
 
 import math

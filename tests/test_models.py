@@ -36,7 +36,7 @@ def test_small_hrnet_counts_are_hrnets() -> None:
     assert 1.4e6 < models.param_count("hrgnet_w18_small", 4) < 1.7e6
     assert 3.7e6 < models.param_count("hrgnet_w18_small_v2", 4) < 4.1e6
     assert models.param_count("hrgnet_tiny", 4) < 300_000
-    assert 1.8e6 < models.param_count("grconvnet", 4) < 2.0e6  # REFERENCE §5: ~1.9M
+    assert 1.8e6 < models.param_count("grconvnet", 4) < 2.0e6  # docs/FACTS.md §5: ~1.9M
 
 
 def test_registry_errors_are_clear() -> None:

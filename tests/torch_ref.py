@@ -111,7 +111,7 @@ def transition(pre, cur) -> tnn.ModuleList:
 
 
 class HRNet(tnn.Module):
-    """HRG-Net with the key names of HRNet's official code (REFERENCE §4)."""
+    """HRG-Net with the key names of HRNet's official code (docs/FACTS.md §4)."""
 
     def __init__(self, cin: int, cfg: HRNetConfig) -> None:
         super().__init__()

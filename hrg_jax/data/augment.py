@@ -1,4 +1,4 @@
-"""Seeded geometric augmentation (REFERENCE §4): rotations by k*90 deg and zoom about the centre.
+"""Seeded geometric augmentation (docs/FACTS.md §4): rotations by k*90 deg and zoom about the centre.
 
 Every draw comes from a ``np.random.Generator`` the loader builds from (seed, epoch, sample
 index), never from global state. Images and rectangles go through the same transform, and

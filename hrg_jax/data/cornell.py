@@ -1,4 +1,4 @@
-"""Cornell reader and honest 5-fold splits (REFERENCE §3).
+"""Cornell reader and honest 5-fold splits (docs/FACTS.md §3).
 
 Files per image: ``pcdNNNNr.png`` (RGB 640x480), ``pcdNNNNd.tiff`` (float32 depth made by
 ``python -m hrg_jax.data.cornell_depth``), ``pcdNNNNcpos.txt`` (positive rectangles: 4 lines

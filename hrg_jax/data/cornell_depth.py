@@ -1,6 +1,6 @@
 """Cornell point clouds -> depth TIFFs: ``python -m hrg_jax.data.cornell_depth DATA_DIR``.
 
-REFERENCE §3: each point line ``x y z rgb index`` gives pixel (index // 640, index % 640) the
+docs/FACTS.md §3: each point line ``x y z rgb index`` gives pixel (index // 640, index % 640) the
 range sqrt(x^2+y^2+z^2)/1000; pixels without a point are inpainted (Navier-Stokes).
 Files already converted are skipped unless --force.
 """

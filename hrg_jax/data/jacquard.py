@@ -1,4 +1,4 @@
-"""Jacquard reader and writer (REFERENCE §3): one folder per object, five files per view."""
+"""Jacquard reader and writer (docs/FACTS.md §3): one folder per object, five files per view."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,7 +19,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 def parse_grasps(path: Path, skip_bad: bool = False, bad: BadLog | None = None) -> np.ndarray:
     """Rectangles [G,5] (row, col, angle, length, width) from a ``*_grasps.txt`` file.
 
-    REFERENCE §3: lines ``x;y;theta_deg;w;h`` (CRLF), x = column, y = row, the angle's sign is
+    docs/FACTS.md §3: lines ``x;y;theta_deg;w;h`` (CRLF), x = column, y = row, the angle's sign is
     flipped relative to image rows (so angle = -theta), w = opening (length), h = jaw size.
     """
     path = Path(path)
@@ -121,7 +121,7 @@ def _view_key(p: Path) -> tuple[int, str]:
 def split_by_object(objects: list[str], train_fraction: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
     """Deterministic split: the first ``train_fraction`` of sorted object folders train.
 
-    REFERENCE §3 (90/10). At least one object goes to each side when there are two or more.
+    docs/FACTS.md §3 (90/10). At least one object goes to each side when there are two or more.
     """
     uniq = sorted(set(objects))
     n_train = int(np.floor(train_fraction * len(uniq)))

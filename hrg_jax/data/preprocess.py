@@ -1,9 +1,9 @@
-"""Input preprocessing shared by training, evaluation and the simulator (REFERENCE §4).
+"""Input preprocessing shared by training, evaluation and the simulator (docs/FACTS.md §4).
 
 Depth: fill holes, subtract the image's mean, clip to [-1, 1]. RGB: /255 minus the image's
 mean. Channel order for rgbd: depth, R, G, B. The crop is a square centred on the image
 centre unless the user asks for the public code's label-centred crop, which leaks the label
-position into the input (REFERENCE §3) and is therefore logged and recorded.
+position into the input (docs/FACTS.md §3) and is therefore logged and recorded.
 """
 from __future__ import annotations
 
@@ -28,13 +28,13 @@ def input_channels(mode: str) -> int:
 
 
 def normalise_depth(depth: Any, xp: Any = np) -> Any:
-    """REFERENCE §4: depth minus its per-image mean, clipped to [-1, 1]; works on [...,H,W]."""
+    """docs/FACTS.md §4: depth minus its per-image mean, clipped to [-1, 1]; works on [...,H,W]."""
     depth = xp.asarray(depth, dtype=xp.float32)
     return xp.clip(depth - xp.mean(depth, axis=(-2, -1), keepdims=True), -1.0, 1.0)
 
 
 def normalise_rgb(rgb: Any, xp: Any = np) -> Any:
-    """REFERENCE §4: RGB [...,H,W,3] / 255 minus the per-image mean."""
+    """docs/FACTS.md §4: RGB [...,H,W,3] / 255 minus the per-image mean."""
     x = xp.asarray(rgb, dtype=xp.float32) / 255.0
     return x - xp.mean(x, axis=(-3, -2, -1), keepdims=True)
 
@@ -98,7 +98,7 @@ def crop_window(shape: tuple[int, int], crop: str = "center", crop_size: int | N
     size = min(h, w) if crop_size is None else int(crop_size)
     if crop == "center":
         return (h - size) // 2, (w - size) // 2, size
-    if crop == "label_center":  # public-code behaviour; leaks the label position (REFERENCE §3)
+    if crop == "label_center":  # public-code behaviour; leaks the label position (docs/FACTS.md §3)
         cy, cx = np.asarray(rects)[:, :2].mean(axis=0) if rects is not None and len(rects) else (h / 2, w / 2)
         top = int(np.clip(round(cy - size / 2), 0, max(h - size, 0)))
         left = int(np.clip(round(cx - size / 2), 0, max(w - size, 0)))

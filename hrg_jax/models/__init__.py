@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from hrg_jax.data.preprocess import INPUT_MODES
-from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (REFERENCE §1), recorded in model.json
+from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register
 

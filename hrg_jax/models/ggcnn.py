@@ -1,4 +1,4 @@
-"""GG-CNN (Morrison et al.), the layout of dougsm/ggcnn (REFERENCE §5)."""
+"""GG-CNN (Morrison et al.), the layout of dougsm/ggcnn (docs/FACTS.md §5)."""
 from __future__ import annotations
 
 import dataclasses

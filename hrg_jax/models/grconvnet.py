@@ -1,4 +1,4 @@
-"""GR-ConvNet-style generative residual network (skumra/robotic-grasping, REFERENCE §5)."""
+"""GR-ConvNet-style generative residual network (skumra/robotic-grasping, docs/FACTS.md §5)."""
 from __future__ import annotations
 
 import dataclasses

@@ -1,4 +1,4 @@
-"""HRG-Net: HRNetV2 with a grasp head (REFERENCE §4, paper §II-B, Fig. 4).
+"""HRG-Net: HRNetV2 with a grasp head (docs/FACTS.md §4, paper §II-B, Fig. 4).
 
 Module names mirror the PyTorch state_dict keys of HRNet's official code (conv1, layer1.0,
 transition1.1.0.0, stage2.0.branches.0.0.conv1, stage2.0.fuse_layers.1.0.0.0, last_layer.3,
@@ -77,7 +77,7 @@ class Bottleneck(nn.Module):
 
 
 class HRModule(nn.Module):
-    """High-resolution module: BasicBlocks per branch, then the fuse layers (REFERENCE §4)."""
+    """High-resolution module: BasicBlocks per branch, then the fuse layers (docs/FACTS.md §4)."""
 
     widths: tuple[int, ...]
     num_blocks: int
@@ -118,7 +118,7 @@ class HRModule(nn.Module):
 def transition(
     xs: list[Array], pre: list[int], cur: list[int], name: str, train: bool, dtype: Dtype | None
 ) -> list[Array]:
-    """Transition layer between stages; call inside a compact method (REFERENCE §4)."""
+    """Transition layer between stages; call inside a compact method (docs/FACTS.md §4)."""
     out = []
     for i, c in enumerate(cur):
         if i < len(pre):
@@ -184,7 +184,7 @@ def _builder(base: HRNetConfig, model: str):  # noqa: ANN202
 
 
 W48 = HRNetConfig()
-# HRNet's small configs (REFERENCE §4): W18-small-v1 and v2.
+# HRNet's small configs (docs/FACTS.md §4): W18-small-v1 and v2.
 W18_SMALL = HRNetConfig(stage1_planes=32, stage1_blocks=1, widths=(16, 32, 64, 128),
                         num_modules=(1, 1, 1), num_blocks=(2, 2, 2))
 W18_SMALL_V2 = HRNetConfig(stage1_planes=64, stage1_blocks=2, widths=(18, 36, 72, 144),

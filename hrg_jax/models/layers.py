@@ -1,6 +1,6 @@
 """Layers with PyTorch numerics: convolutions with explicit padding, transposed convolutions
 with PyTorch's padding/output_padding, BatchNorm with PyTorch's running-statistics update,
-and half-pixel bilinear resizing (REFERENCE §4)."""
+and half-pixel bilinear resizing (docs/FACTS.md §4)."""
 from __future__ import annotations
 
 from typing import Any
@@ -16,7 +16,7 @@ Dtype = Any
 # PyTorch's default init: kaiming_uniform(a=sqrt(5)) = U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
 torch_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
-# Names of the four output maps, in the order of the PyTorch heads (REFERENCE §1).
+# Names of the four output maps, in the order of the PyTorch heads (docs/FACTS.md §1).
 HEADS = ("pos", "cos", "sin", "width")
 
 
@@ -106,7 +106,7 @@ def conv_transpose_subpixel(x: Array, kernel: Array, s: int, p: int, op: int, dt
 
 
 class BatchNorm(nn.Module):
-    """BatchNorm2d with PyTorch's semantics (momentum 0.1 = decay 0.9, eps 1e-5, REFERENCE §4).
+    """BatchNorm2d with PyTorch's semantics (momentum 0.1 = decay 0.9, eps 1e-5, docs/FACTS.md §4).
 
     Training normalises with the biased batch variance and updates the running variance with
     the unbiased one, as PyTorch does; evaluation uses the running statistics.
@@ -145,7 +145,7 @@ class BatchNorm(nn.Module):
 def resize_bilinear(x: Array, size: tuple[int, int]) -> Array:
     """Bilinear resize of NHWC to `size` with half-pixel centres and no antialiasing.
 
-    Equals PyTorch's F.interpolate(mode='bilinear', align_corners=False) (REFERENCE §4).
+    Equals PyTorch's F.interpolate(mode='bilinear', align_corners=False) (docs/FACTS.md §4).
     """
     n, h, w, c = x.shape
     if (h, w) == tuple(size):

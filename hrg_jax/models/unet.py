@@ -1,4 +1,4 @@
-"""U-Net baseline of the paper's ablation (REFERENCE §5); names follow the authors' PyTorch
+"""U-Net baseline of the paper's ablation (docs/FACTS.md §5); names follow the authors' PyTorch
 U-Net (downs.i.conv.k, bottleneck, ups.2i transposed conv, ups.2i+1 double conv)."""
 from __future__ import annotations
 

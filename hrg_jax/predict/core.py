@@ -47,7 +47,7 @@ class Protocol:
 
 
 def min_distance_for(image_size: int) -> int:
-    """Peak separation at the network's resolution: 20 px at 224 (REFERENCE §1), scaled."""
+    """Peak separation at the network's resolution: 20 px at 224 (docs/FACTS.md §1), scaled."""
     return max(1, round(hgrasp.MIN_DISTANCE * image_size / 224))
 
 
