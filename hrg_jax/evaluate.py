@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ms = ms_per_image(make_predict(module, args.top_n), variables, (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or args.path)
     out_dir.mkdir(parents=True, exist_ok=True)
-    n_bad = write_bad_log(out_dir, loader)
+    bad = write_bad_log(out_dir, loader)
+    n_bad = len(bad)
     results = {
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
         "n_images": res["n_images"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
@@ -132,7 +133,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "label_crop_leak": cfg.crop == "label_center", "n_bad": n_bad,
     }
     if n_bad:
-        results["bad_samples"] = json.loads((out_dir / "bad_samples.json").read_text())
+        results["bad_samples"] = bad
     if cfg.dataset == "cornell":
         results.update(cornell_split=cfg.split, fold=cfg.fold)
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")

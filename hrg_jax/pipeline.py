@@ -92,7 +92,7 @@ def training_pixel_scale(loader: Loader) -> float | None:
     meta = Path(loader.dataset.meta.get("data_dir", "")) / "synthetic.json"
     if not meta.is_file():
         return None
-    scale = json.loads(meta.read_text()).get("m_per_px")
-    size = json.loads(meta.read_text())["render"]["size"]
+    info = json.loads(meta.read_text())
+    scale = info.get("m_per_px")
     # m/px of the written images; inputs are the whole image resized to output_size.
-    return None if not scale else scale["median"] * size / loader.dataset.output_size
+    return None if not scale else scale["median"] * info["render"]["size"] / loader.dataset.output_size

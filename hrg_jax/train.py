@@ -337,7 +337,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     if cfg.batch_size % placement.size:
         raise ValueError(f"--batch-size {cfg.batch_size} is not divisible by {placement.size} devices")
     train_loader, val_loader = loaders if loaders is not None else make_loaders(cfg, workdir)
-    n_bad = write_bad_log(workdir, train_loader, val_loader)
+    n_bad = len(write_bad_log(workdir, train_loader, val_loader))
     if n_bad and not quiet:
         print(f"[train] --skip-bad: {n_bad} bad samples or lines skipped, listed in "
               f"{workdir / 'bad_samples.json'}", flush=True)
@@ -440,7 +440,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                         print(f"[train] epoch {epoch + 1}: val accuracy {val['accuracy']:.4f} "
                               f"(top-{cfg.top_n} {val['accuracy_topn']:.4f}) on {val['n_images']} images", flush=True)
                 if epoch_done:
-                    row["bad_samples"] = write_bad_log(workdir, train_loader, val_loader)
+                    row["bad_samples"] = len(write_bad_log(workdir, train_loader, val_loader))
                     logbook.row(row)
                     save(val_acc)
         ckpts.wait()
@@ -457,9 +457,9 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     return RunResult(workdir, step, train_loader.state()["epoch"], history, val, interrupted)
 
 
-def write_bad_log(out_dir: Path, *loaders: Any) -> int:
+def write_bad_log(out_dir: Path, *loaders: Any) -> list[dict]:
     """WORKDIR/bad_samples.json: every sample or line skipped under --skip-bad (scan and run);
-    returns their number (0 and no file when nothing was skipped)."""
+    returns them as {file, line, reason} (empty and no file when nothing was skipped)."""
     entries: dict[tuple, dict] = {}
     for loader in loaders:
         bad = getattr(getattr(getattr(loader, "dataset", None), "source", None), "bad", None)
@@ -467,7 +467,7 @@ def write_bad_log(out_dir: Path, *loaders: Any) -> int:
             entries[(e["file"], e["line"])] = e
     if entries and distributed.is_main():  # one writer when several processes share the workdir
         (out_dir / "bad_samples.json").write_text(json.dumps(list(entries.values()), indent=1) + "\n")
-    return len(entries)
+    return list(entries.values())
 
 
 def _progress(total: int, start: int, desc: str, quiet: bool) -> Any:

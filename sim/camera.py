@@ -109,7 +109,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
     """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan."""
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
-    min_distance = max(1, round(min_distance * intr.height / 224))  # 20 px at 224 (docs/FACTS.md §1)
+    min_distance = pcore.min_distance_for(intr.height, min_distance)  # the predictor's rule
     protocol = sim_protocol(intr.height)
 
     def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -46,9 +46,9 @@ class Protocol:
         return preprocess.crop_window(tuple(shape), "center", self.crop_size)
 
 
-def min_distance_for(image_size: int) -> int:
-    """Peak separation at the network's resolution: 20 px at 224 (docs/FACTS.md §1), scaled."""
-    return max(1, round(hgrasp.MIN_DISTANCE * image_size / 224))
+def min_distance_for(image_size: int, at_224: int = hgrasp.MIN_DISTANCE) -> int:
+    """Peak separation at the network's resolution: ``at_224`` px (20, docs/FACTS.md §1) at 224, scaled."""
+    return max(1, round(at_224 * image_size / 224))
 
 
 def _resize(img: jax.Array, shape: tuple[int, int], window: tuple[int, int, int], out: int) -> jax.Array:
