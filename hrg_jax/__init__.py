@@ -1,0 +1,1 @@
+"""hrg-jax: HRG-Net grasp detection in JAX/Flax."""

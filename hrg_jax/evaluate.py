@@ -115,6 +115,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         return run_folds(args)
     spec, module, variables, cfg = load_model(args.path, args.checkpoint)
     cfg = _eval_config(cfg, spec, args)
+    module, variables = models.inference_model(spec, module, variables, args.precision, cfg.image_size)
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
     res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures)
     channels = int(spec["input_channels"])
@@ -127,6 +128,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
         "n_images": res["n_images"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
         "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
+        "precision": args.precision,
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
         "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
         "crop_size": protocol_crop_size(cfg.dataset, cfg.image_size, cfg.crop_size or None),
@@ -216,6 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--skip-bad", action="store_true",
                     help="skip bad samples and lines (count in results.json, list in bad_samples.json); "
                          "without it a bad file stops the evaluation at start")
+    ap.add_argument("--precision", choices=tuple(models.PRECISIONS), default="float32",
+                    help="network compute dtype (bfloat16: faster on CPUs with AMX; docs/PERFORMANCE.md)")
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")
@@ -229,4 +233,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = build_parser().parse_args(argv)
     if not args.path and not args.folds:
         build_parser().error("give a model directory or --folds")
+    if args.precision == "bfloat16":
+        from hrg_jax.runtime import enable_onednn
+
+        enable_onednn()  # before the first jax computation
     return run(args)

@@ -21,7 +21,7 @@ from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACT
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register
 
-__all__ = ["get", "names", "param_count", "register", "save", "load", "load_variables", "Predictor",
+__all__ = ["get", "names", "param_count", "register", "save", "load", "load_variables", "Predictor", "prepare_inference", "inference_model", "PRECISIONS",
            "INPUT_CHANNELS", "WIDTH_SCALE"]
 
 # Input modes and their channel counts (channel order depth, R, G, B for rgbd): the data
@@ -60,6 +60,38 @@ def save(
     ckpt.wait_until_finished()
     (directory / "model.json").write_text(json.dumps(spec, indent=2, sort_keys=True) + "\n")
     return directory
+
+
+def prepare_inference(module: nn.Module, variables: Mapping[str, Any], image_size: int = 64) -> dict[str, Any]:
+    """`variables` plus the "packed" collection: every convolution's kernel laid out as the
+    matrix it multiplies by and cast to the model's compute dtype, once, so an evaluation-mode
+    `module.apply` does not repack the float32 kernels on every call (docs/PERFORMANCE.md).
+    The outputs are the same bits as without it. `image_size` only has to be one the model
+    accepts: packing depends on the kernels alone."""
+    variables = {k: v for k, v in variables.items() if k != "packed"}
+    x = jnp.zeros((1, image_size, image_size, module.input_channels), jnp.float32)
+    _, packed = jax.jit(lambda v, x: module.apply(v, x, train=False, mutable=["packed"]))(variables, x)
+    return {**variables, **packed}
+
+
+# Network compute dtypes for inference; parameters stay float32 on disk (docs/PERFORMANCE.md).
+PRECISIONS = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
+def inference_model(spec: Mapping[str, Any], module: nn.Module, variables: Mapping[str, Any],
+                    precision: str = "float32", image_size: int = 64) -> tuple[nn.Module, dict[str, Any]]:
+    """(module, variables) ready for evaluation-mode calls at `precision`: the module rebuilt
+    with that compute dtype, the kernels packed once (`prepare_inference`). bfloat16 is several
+    times faster on CPUs with AMX; its accuracy against float32 is in docs/PERFORMANCE.md."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+    if precision != "float32":
+        from hrg_jax.runtime import enable_onednn
+
+        enable_onednn()  # warns when too late for this process
+        overrides = {**spec.get("overrides", {}), "dtype": PRECISIONS[precision]}
+        module = get(spec["model"], input_channels=spec["input_channels"], **overrides)
+    return module, prepare_inference(module, variables, image_size)
 
 
 def read_spec(directory: str | Path) -> dict[str, Any]:

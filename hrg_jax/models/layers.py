@@ -3,6 +3,7 @@ with PyTorch's padding/output_padding, BatchNorm with PyTorch's running-statisti
 and half-pixel bilinear resizing (docs/FACTS.md §4)."""
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -20,6 +21,175 @@ torch_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "unifo
 HEADS = ("pos", "cos", "sin", "width")
 
 
+Padding = tuple[tuple[int, int], tuple[int, int]]
+
+# Below this many input channels a stride-1 convolution gathers patches (im2col) instead of
+# shifting its output: the shifted form contracts over the input channels alone, and a dot
+# with a contraction that short wastes most of the matrix unit.
+SHIFT_MIN_CHANNELS = 16
+
+
+# Fewer output features than this: the dot would be a matrix-vector product (the 1-feature
+# grasp heads), which the bfloat16 path runs in float32 instead.
+MIN_DOT_FEATURES = 8
+
+
+def uses_dots(dtype: Dtype) -> bool:
+    """Whether `conv2d` lowers to dots: for 16-bit compute on CPU, where XLA's own convolution
+    has no fast kernel and oneDNN's bfloat16 dot uses the matrix unit. float32 keeps XLA's
+    convolution, which beats float32 dots here (docs/PERFORMANCE.md)."""
+    return jnp.dtype(dtype).itemsize == 2 and jax.default_backend() == "cpu"
+
+
+def conv_form(kernel_shape: tuple[int, ...], stride: int) -> str:
+    """How `conv2d` lowers a convolution on CPU: "dot" (1x1, stride 1), "shift" (stride 1,
+    enough input channels) or "im2col" (everything else)."""
+    kh, kw, cin, _ = kernel_shape
+    if kh == kw == 1 and stride == 1:
+        return "dot"
+    return "shift" if stride == 1 and cin >= SHIFT_MIN_CHANNELS else "im2col"
+
+
+def pack_kernel(kernel: Array, stride: int) -> Array:
+    """The HWIO kernel laid out as the matrix `conv2d` multiplies by: [cin, kh*kw*cout] for
+    the shifted form (taps side by side), [kh*kw*cin, cout] otherwise (a free reshape)."""
+    kh, kw, cin, cout = kernel.shape
+    if conv_form(kernel.shape, stride) == "shift":
+        return kernel.transpose(2, 0, 1, 3).reshape(cin, kh * kw * cout)
+    return kernel.reshape(kh * kw * cin, cout)
+
+
+def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape: tuple[int, int, int, int] | None = None) -> Array:
+    """NHWC convolution with an HWIO kernel (or its `pack_kernel` matrix and `kernel_shape`).
+
+    XLA:CPU runs convolutions through Eigen at about 100 GFLOP/s here, while a dot goes to
+    oneDNN, which uses the CPU's matrix unit for bfloat16 (AMX; docs/PERFORMANCE.md). So on
+    CPU every convolution becomes one dot: a 1x1 conv directly; a stride-1 conv multiplies
+    the padded input by all kh*kw taps at once and sums the kh*kw shifted slices of the
+    product (one fused pass, accumulated in float32); a strided conv (or one with few input
+    channels) gathers its patches first (im2col). Other backends keep XLA's convolution.
+    """
+    shape = tuple(kernel.shape) if kernel.ndim == 4 else tuple(kernel_shape)
+    kh, kw, cin, cout = shape
+    if not uses_dots(x.dtype):
+        k = kernel if kernel.ndim == 4 else unpack_kernel(kernel, shape, stride)
+        return lax.conv_general_dilated(x, k, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    w = kernel if kernel.ndim == 2 else pack_kernel(kernel, stride)
+    if cout < MIN_DOT_FEATURES:  # a matrix-vector product: oneDNN leaves it, XLA's own dot has no bfloat16
+        return conv2d(x.astype(jnp.float32), w.astype(jnp.float32), stride, padding, shape).astype(x.dtype)
+    (pt, pb), (pl, pr) = padding
+    if pt or pb or pl or pr:
+        x = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
+    n, h, wd, _ = x.shape
+    ho, wo = (h - kh) // stride + 1, (wd - kw) // stride + 1
+    form = conv_form(shape, stride)
+    if form == "dot":
+        return jnp.dot(x.reshape(-1, cin), w).reshape(n, ho, wo, cout)
+    if form == "shift":
+        return shift_conv(x, w, kh, kw)
+    return jnp.dot(im2col(x, kh, kw, stride).reshape(-1, kh * kw * cin), w).reshape(n, ho, wo, cout)
+
+
+def im2col(x: Array, kh: int, kw: int, stride: int) -> Array:
+    """[n, ho, wo, kh*kw*c] patches of a padded NHWC input, taps (i, j) major, channels minor."""
+    n, h, w, _ = x.shape
+    ho, wo = (h - kh) // stride + 1, (w - kw) // stride + 1
+    cols = [x[:, i: i + stride * (ho - 1) + 1: stride, j: j + stride * (wo - 1) + 1: stride]
+            for i in range(kh) for j in range(kw)]
+    return cols[0] if len(cols) == 1 else jnp.concatenate(cols, axis=-1)
+
+
+def _shift_sum(x: Array, w: Array, kh: int, kw: int, flip: bool) -> Array:
+    """sum_t (x @ w)[:, p + offset_t, tap t]: a VALID stride-1 conv of x by the taps in w
+    ([c, kh*kw*o]); `flip` takes offset (kh-1-i, kw-1-j) for tap (i, j) (the transposed conv)."""
+    n, h, wd, c = x.shape
+    o = w.shape[1] // (kh * kw)
+    ho, wo = h - kh + 1, wd - kw + 1
+    z = jnp.dot(x.reshape(-1, c), w).reshape(n, h, wd, kh * kw, o)
+    acc = None
+    for t in range(kh * kw):
+        i, j = divmod(t, kw)
+        if flip:
+            i, j = kh - 1 - i, kw - 1 - j
+        zt = z[:, i: i + ho, j: j + wo, t].astype(jnp.float32)
+        acc = zt if acc is None else acc + zt
+    return acc.astype(x.dtype)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def shift_conv(x: Array, w: Array, kh: int, kw: int) -> Array:
+    """VALID stride-1 convolution of a padded NHWC `x` by a packed [c, kh*kw*o] kernel: one dot
+    by all taps, then the sum of the shifted tap slices (accumulated in float32).
+
+    The gradient is written out, because XLA's own derivative of the shifted sum fuses into
+    one pass that recomputes its producers for every tap (20x slower than the dots here):
+    the input gradient is the same shifted form on the zero-padded output gradient with the
+    taps transposed and flipped; the kernel gradient is im2col(x)^T @ g.
+    """
+    return _shift_sum(x, w, kh, kw, flip=False)
+
+
+def _shift_conv_fwd(x: Array, w: Array, kh: int, kw: int) -> tuple[Array, tuple[Array, Array]]:
+    return _shift_sum(x, w, kh, kw, flip=False), (x, w)
+
+
+def _shift_conv_bwd(kh: int, kw: int, res: tuple[Array, Array], g: Array) -> tuple[Array, Array]:
+    x, w = res
+    c = x.shape[-1]
+    o = w.shape[1] // (kh * kw)
+    g = g.astype(x.dtype)
+    # w as [c, t, o] -> [o, t, c]: each tap's transpose, side by side.
+    wt = w.reshape(c, kh * kw, o).transpose(2, 1, 0).reshape(o, kh * kw * c)
+    gp = jnp.pad(g, ((0, 0), (kh - 1, kh - 1), (kw - 1, kw - 1), (0, 0)))
+    dx = _shift_sum(gp, wt, kh, kw, flip=True)
+    patches = im2col(x, kh, kw, 1).reshape(-1, kh * kw * c)
+    dw = jnp.dot(patches.T, g.reshape(-1, o)).reshape(kh * kw, c, o)  # [t, c, o]
+    return dx, dw.transpose(1, 0, 2).reshape(c, kh * kw * o).astype(w.dtype)
+
+
+shift_conv.defvjp(_shift_conv_fwd, _shift_conv_bwd)
+
+
+def unpack_kernel(w: Array, shape: tuple[int, int, int, int], stride: int) -> Array:
+    """Inverse of `pack_kernel`."""
+    kh, kw, cin, cout = shape
+    if conv_form(shape, stride) == "shift":
+        return w.reshape(cin, kh, kw, cout).transpose(1, 2, 0, 3)
+    return w.reshape(shape)
+
+
+class Conv(nn.Module):
+    """A 2-D convolution with flax nn.Conv's parameters ("kernel" HWIO, "bias"), run by `conv2d`.
+
+    `prepare_inference` (hrg_jax/models) stores each kernel packed and cast to the compute
+    dtype in the "packed" collection; when it is present the layer uses it instead of
+    repacking its float32 kernel on every call.
+    """
+
+    features: int
+    kernel_size: tuple[int, int]
+    strides: tuple[int, int] = (1, 1)
+    padding: Padding = ((0, 0), (0, 0))
+    use_bias: bool = True
+    kernel_init: Any = torch_kernel_init
+    dtype: Dtype | None = None
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        shape = (*self.kernel_size, x.shape[-1], self.features)
+        kernel = self.param("kernel", self.kernel_init, shape)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,)) if self.use_bias else None
+        dtype = self.dtype or x.dtype
+        if self.has_variable("packed", "kernel"):
+            w = self.get_variable("packed", "kernel")
+        else:
+            w = (pack_kernel(kernel, self.strides[0]) if uses_dots(dtype) else kernel).astype(dtype)
+            if self.is_mutable_collection("packed") and not self.is_initializing():
+                self.put_variable("packed", "kernel", w)
+        y = conv2d(x.astype(dtype), w.astype(dtype), self.strides[0], self.padding, shape)
+        return y if bias is None else y + bias.astype(dtype)
+
+
 def conv(
     features: int,
     kernel: int,
@@ -29,10 +199,10 @@ def conv(
     bias: bool = True,
     name: str,
     dtype: Dtype | None = None,
-) -> nn.Conv:
+) -> Conv:
     """A 2-D convolution padded like PyTorch (symmetric `padding`, default (k-1)//2)."""
     pad = (kernel - 1) // 2 if padding is None else padding
-    return nn.Conv(
+    return Conv(
         features,
         (kernel, kernel),
         strides=(stride, stride),
@@ -98,7 +268,7 @@ def conv_transpose_subpixel(x: Array, kernel: Array, s: int, p: int, op: int, dt
     pads = [(jt - 1 - m0, m1h - h), (jt - 1 - m0, m1w - w)]
     x = jnp.pad(x.astype(dtype), [(0, 0)] + [(max(lo, 0), max(hi, 0)) for lo, hi in pads] + [(0, 0)])
     x = x[:, max(-pads[0][0], 0): x.shape[1] - max(-pads[0][1], 0), max(-pads[1][0], 0): x.shape[2] - max(-pads[1][1], 0)]
-    z = lax.conv_general_dilated(x, rhs.astype(dtype), (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    z = conv2d(x, rhs.astype(dtype), 1, ((0, 0), (0, 0)))
     mh, mw = z.shape[1], z.shape[2]
     z = z.reshape(n, mh, mw, s, s, o).transpose(0, 1, 3, 2, 4, 5).reshape(n, mh * s, mw * s, o)
     off = p - m0 * s

@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--crop-size", type=int, default=None,
                     help="override the recorded window (source px; 0 = the whole image's shorter side)")
     ap.add_argument("--checkpoint", choices=("final", "latest", "best"), default="final")
+    ap.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+                    help="network compute dtype: bfloat16 is several times faster on CPUs with AMX "
+                         "(accuracy: docs/PERFORMANCE.md)")
     ap.add_argument("--out", type=Path, help="grasps JSON")
     ap.add_argument("--figure", type=Path, help="PNG (a folder when --depth is a folder)")
     ap.add_argument("--export", type=Path, help="write the image-to-grasps program (jax.export) to this folder")
@@ -137,10 +140,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ap.error("give --depth (images to predict) and/or --export DIR")
     if args.depth is not None and args.out is None and args.figure is None:
         ap.error("give --out grasps.json and/or --figure")
+    if args.precision == "bfloat16":
+        from hrg_jax.runtime import enable_onednn
+
+        enable_onednn()  # before the first jax computation
     intr = parse_intrinsics(args.intrinsics)
     kw = {} if args.threshold is None else {"threshold": args.threshold}
     pred = GraspPredictor.load(args.model, checkpoint=args.checkpoint, image_size=args.image_size,
-                               crop_size=args.crop_size, **kw)
+                               crop_size=args.crop_size, precision=args.precision, **kw)
     depths = list_inputs(args.depth, args.pattern) if args.depth else []
     rgbs = list_inputs(args.rgb, args.rgb_pattern) if args.rgb else [None] * len(depths)
     if len(rgbs) != len(depths):

@@ -1,0 +1,44 @@
+"""XLA:CPU settings for the bfloat16 path (docs/PERFORMANCE.md).
+
+`--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT`
+hands XLA's dots to oneDNN, which runs bfloat16 dots on the CPU's matrix unit (AMX) where it
+has one; the bfloat16 models lower every convolution to such a dot
+(hrg_jax/models/layers.py). Without the flags a bfloat16 dot runs on XLA's float32 dot
+emitter, several times slower.
+
+They are not on by default: XLA's persistent compilation cache cannot store a program that
+contains a oneDNN fusion (jax 0.12: "ToProto is not implemented for thunk kind:
+onednn-fusion"), so with them every float32 program with a dot (the simulator, the metric)
+would be compiled afresh in every process. The entry points turn them on for
+`--precision bfloat16`; a library user calls `enable_onednn()` before the first jax
+computation (XLA reads XLA_FLAGS once, when its CPU backend starts).
+"""
+from __future__ import annotations
+
+import logging
+import os
+
+ONEDNN_FLAGS = ("--xla_cpu_use_onednn=true", "--xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT")
+
+log = logging.getLogger("hrg_jax")
+
+
+def onednn_in_effect() -> bool:
+    """Whether this process's XLA_FLAGS hand dots to oneDNN."""
+    return "onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT" in os.environ.get("XLA_FLAGS", "")
+
+
+def enable_onednn() -> bool:
+    """Append the oneDNN flags to XLA_FLAGS if jax has not started its backends yet; True if
+    they are in effect (already set, or set now). Logs a warning when it is too late."""
+    if onednn_in_effect():
+        return True
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        log.warning("jax already started its backends: XLA_FLAGS %s cannot take effect in this process; "
+                    "bfloat16 models will run several times slower (set XLA_FLAGS before starting, or call "
+                    "hrg_jax.runtime.enable_onednn() before the first jax computation)", " ".join(ONEDNN_FLAGS))
+        return False
+    os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), *ONEDNN_FLAGS]))
+    return True

@@ -1,0 +1,125 @@
+"""The bfloat16 inference/training path: convolutions lowered to dots (hrg_jax/models/layers.py),
+packed kernels, the oneDNN flags, and accuracy against float32 (docs/PERFORMANCE.md)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hrg_jax import models, runtime
+from hrg_jax.evaluate import main as evaluate_main
+from hrg_jax.models import layers
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def xla_conv(x: jax.Array, k: jax.Array, stride: int, pad: int) -> jax.Array:
+    return jax.lax.conv_general_dilated(x, k, (stride, stride), ((pad, pad), (pad, pad)),
+                                        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+def test_onednn_flags_are_set_before_the_backend_starts_and_refused_after() -> None:
+    code = ("import os, jax.numpy as jnp; from hrg_jax import runtime; a = runtime.enable_onednn(); "
+            "flags = os.environ['XLA_FLAGS']; jnp.ones(1).block_until_ready(); "
+            "os.environ['XLA_FLAGS'] = ''; b = runtime.enable_onednn(); print(a, b, flags)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, cwd=REPO_ROOT)
+    first, second, flags = out.stdout.split(maxsplit=2)
+    assert (first, second) == ("True", "False")
+    assert flags.split() == list(runtime.ONEDNN_FLAGS)
+    assert "cannot take effect" in out.stderr
+
+
+@pytest.mark.parametrize("kernel,stride,pad,cin", [(3, 1, 1, 16), (3, 2, 1, 16), (1, 1, 0, 16), (5, 2, 2, 3),
+                                                    (3, 1, 1, 4), (9, 3, 3, 1)])
+def test_dot_forms_equal_xla_convolution_and_its_gradient(kernel: int, stride: int, pad: int, cin: int) -> None:
+    """Each lowering (shift, im2col, 1x1 dot) in float32 against XLA's convolution, values and
+    both gradients (the shifted form has a hand-written VJP)."""
+    rng = np.random.default_rng(kernel * 10 + stride)
+    x = jnp.asarray(rng.normal(size=(2, 13, 11, cin)), jnp.float32)
+    k = jnp.asarray(rng.normal(size=(kernel, kernel, cin, 8)), jnp.float32)
+    form = layers.conv_form(k.shape, stride)
+
+    def dots(x: jax.Array, k: jax.Array) -> jax.Array:
+        xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
+        w = layers.pack_kernel(k, stride)
+        n, h, wd, _ = xp.shape
+        ho, wo = (h - kernel) // stride + 1, (wd - kernel) // stride + 1
+        if form == "shift":
+            return layers.shift_conv(xp, w, kernel, kernel)
+        return jnp.dot(layers.im2col(xp, kernel, kernel, stride).reshape(n * ho * wo, -1), w).reshape(n, ho, wo, -1)
+
+    ref, ref_vjp = jax.vjp(lambda x, k: xla_conv(x, k, stride, pad), x, k)
+    got, got_vjp = jax.vjp(dots, x, k)
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4)
+    g = jnp.asarray(rng.normal(size=ref.shape), jnp.float32)
+    for a, b in zip(got_vjp(g), ref_vjp(g)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3)
+    assert layers.unpack_kernel(layers.pack_kernel(k, stride), k.shape, stride).tolist() == k.tolist()
+
+
+def test_packed_variables_give_the_same_bits() -> None:
+    """prepare_inference only moves work out of the call: same outputs, bit for bit, in both dtypes."""
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(1, 64, 64, 1)), jnp.float32)
+    for dtype in (None, jnp.bfloat16):
+        m = models.get("hrgnet_tiny", input_channels=1, **({"dtype": dtype} if dtype else {}))
+        v = m.init(jax.random.key(1), x, train=False)
+        assert "packed" not in v
+        packed = models.prepare_inference(m, v, 64)
+        assert set(packed) == set(v) | {"packed"}
+        a, b = m.apply(v, x, train=False), m.apply(packed, x, train=False)
+        for key in a:
+            assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
+
+
+def test_bfloat16_network_stays_close_to_float32() -> None:
+    """Same weights, bfloat16 compute: the maps agree to bfloat16's ~3 significant digits
+    (relative to each map's spread), including the width head after the 1-feature fallback."""
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 64, 64, 1)), jnp.float32)
+    m32 = models.get("hrgnet_tiny", input_channels=1)
+    m16 = models.get("hrgnet_tiny", input_channels=1, dtype=jnp.bfloat16)
+    v = m32.init(jax.random.key(2), x, train=False)
+    a, b = m32.apply(v, x, train=False), m16.apply(v, x, train=False)
+    for key in a:
+        assert b[key].dtype == jnp.float32
+        err = float(jnp.max(jnp.abs(a[key] - b[key]))) / float(jnp.std(a[key]))
+        assert err < 0.1, (key, err)
+
+
+def test_bfloat16_train_step_follows_float32() -> None:
+    """The gradient in bfloat16 compute points the way of float32's (cosine measured 0.92 on this
+    random tiny net; a wrong sign or a dropped term in the hand-written VJP gives ~0)."""
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 64, 64, 1)), jnp.float32)
+    m32 = models.get("hrgnet_tiny", input_channels=1)
+    m16 = models.get("hrgnet_tiny", input_channels=1, dtype=jnp.bfloat16)
+    v = m32.init(jax.random.key(3), x, train=False)
+
+    def grads(m: object) -> jax.Array:
+        def loss(p: dict) -> jax.Array:
+            out, _ = m.apply({**v, "params": p}, x, train=True, mutable=["batch_stats"])
+            return sum(jnp.mean(jnp.square(out[k] - 0.5)) for k in layers.HEADS)
+
+        return jnp.concatenate([g.ravel() for g in jax.tree_util.tree_leaves(jax.grad(loss)(v["params"]))])
+
+    g32, g16 = grads(m32), grads(m16)
+    cos = float(jnp.dot(g32, g16) / (jnp.linalg.norm(g32) * jnp.linalg.norm(g16)))
+    assert cos > 0.85, cos
+
+
+def test_released_ggcnn_scores_the_same_in_bfloat16(converted_ggcnn: Path, real_cornell_dir: Path,
+                                                    tmp_path: Path) -> None:
+    """The released Cornell weights on the 20 real Cornell images: bfloat16 within one image of
+    float32 (measured: 10 and 10 of 20), top-5 too."""
+    res = {}
+    for p in ("float32", "bfloat16"):
+        res[p] = evaluate_main([str(converted_ggcnn), "--dataset", "cornell", "--data-dir", str(real_cornell_dir),
+                                "--split", "all", "--batch-size", "10", "--precision", p, "--out", str(tmp_path / p)])
+        assert res[p]["precision"] == p
+    for key in ("accuracy", "accuracy_topn"):
+        assert abs(res["float32"][key] - res["bfloat16"][key]) * 20 <= 1, (key, res)
