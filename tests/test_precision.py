@@ -79,17 +79,18 @@ def test_packed_variables_give_the_same_bits() -> None:
 
 
 def test_bfloat16_network_stays_close_to_float32() -> None:
-    """Same weights, bfloat16 compute: the maps agree to bfloat16's ~3 significant digits
-    (relative to each map's spread), including the width head after the 1-feature fallback."""
+    """Same weights, bfloat16 compute: the maps agree to within a few percent of each map's
+    spread (RMS), including the 1-feature heads that run in float32."""
     x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 64, 64, 1)), jnp.float32)
-    m32 = models.get("hrgnet_tiny", input_channels=1)
-    m16 = models.get("hrgnet_tiny", input_channels=1, dtype=jnp.bfloat16)
+    wide = {"stem_channels": 32, "widths": (32, 48, 64, 96), "head_channels": 32}  # every conv on the dot path
+    m32 = models.get("hrgnet_tiny", input_channels=1, **wide)
+    m16 = models.get("hrgnet_tiny", input_channels=1, dtype=jnp.bfloat16, **wide)
     v = m32.init(jax.random.key(2), x, train=False)
     a, b = m32.apply(v, x, train=False), m16.apply(v, x, train=False)
     for key in a:
         assert b[key].dtype == jnp.float32
-        err = float(jnp.max(jnp.abs(a[key] - b[key]))) / float(jnp.std(a[key]))
-        assert err < 0.1, (key, err)
+        rms = float(jnp.sqrt(jnp.mean(jnp.square(a[key] - b[key])))) / float(jnp.std(a[key]))
+        assert rms < 0.05, (key, rms)
 
 
 def test_bfloat16_train_step_follows_float32() -> None:

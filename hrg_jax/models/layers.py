@@ -29,9 +29,11 @@ Padding = tuple[tuple[int, int], tuple[int, int]]
 SHIFT_MIN_CHANNELS = 16
 
 
-# Fewer output features than this: the dot would be a matrix-vector product (the 1-feature
-# grasp heads), which the bfloat16 path runs in float32 instead.
-MIN_DOT_FEATURES = 8
+# A 16-bit convolution with fewer input or output channels than this runs as a float32 XLA
+# convolution instead of a oneDNN dot: narrow dots leave the matrix unit mostly idle (GG-CNN,
+# 8-32 channels: 35 ms per 300 px image as dots, 14 ms so; HRG-Net W48's are all wider), and a
+# 1-feature grasp head would be a matrix-vector product, which XLA's own dot lacks in bfloat16.
+MIN_DOT_FEATURES = 32
 
 
 def uses_dots(dtype: Dtype) -> bool:
@@ -75,8 +77,9 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
         k = kernel if kernel.ndim == 4 else unpack_kernel(kernel, shape, stride)
         return lax.conv_general_dilated(x, k, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
     w = kernel if kernel.ndim == 2 else pack_kernel(kernel, stride)
-    if cout < MIN_DOT_FEATURES:  # a matrix-vector product: oneDNN leaves it, XLA's own dot has no bfloat16
-        return conv2d(x.astype(jnp.float32), w.astype(jnp.float32), stride, padding, shape).astype(x.dtype)
+    if cout < MIN_DOT_FEATURES or cin < MIN_DOT_FEATURES:  # too narrow for the matrix unit: float32 XLA conv
+        k = (kernel if kernel.ndim == 4 else unpack_kernel(kernel, shape, stride)).astype(jnp.float32)
+        return conv2d(x.astype(jnp.float32), k, stride, padding).astype(x.dtype)
     (pt, pb), (pl, pr) = padding
     if pt or pb or pl or pr:
         x = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
