@@ -45,10 +45,16 @@ LINK_INERTIALS: tuple[tuple[float, tuple[float, ...], tuple[float, ...]], ...] =
 KP = (1000.0, 1000.0, 1000.0, 1000.0, 600.0, 600.0, 600.0)  # docs/FACTS.md §8: gains 300-1000
 KV = (80.0, 80.0, 80.0, 80.0, 40.0, 40.0, 40.0)
 
-# Collision bits (docs/FACTS.md §8: only gripper/objects/table collide).
-TABLE_BITS = (1, 6)   # contype, conaffinity
+# Collision bits (docs/FACTS.md §8: only gripper/objects/table collide). The pads touch
+# objects only: the controller keeps them >= 9 mm above the table (controller.MIN_TCP_Z), and
+# dropping the two pad-table pairs (8 of 56 contacts with 3 boxes) made an MJX step ~15% faster.
+TABLE_BITS = (1, 2)   # contype, conaffinity
 OBJECT_BITS = (2, 7)
-GRIPPER_BITS = (4, 3)
+GRIPPER_BITS = (4, 2)
+# Pad contacts: condim 3 (sliding friction), not 4 (+ torsional): 4 rows instead of 6 per
+# pyramidal contact, an MJX step ~30% faster (3 boxes, 64 envs); oracle success and the
+# MJX-native agreement were remeasured with it (docs/SIM_TASKS.md).
+PAD_CONDIM = 3
 ROBOT_GROUP = 2  # geom group of every robot geom: the depth camera ignores it
 
 
@@ -84,7 +90,7 @@ def _link_geoms(i: int) -> str:
 def _hand_xml() -> str:
     """Hand on the flange with two coupled prismatic fingers and box pads."""
     c, g = GRIPPER_BITS
-    col = f'contype="{c}" conaffinity="{g}" group="{ROBOT_GROUP}" condim="4" friction="1.2 0.02 0.001"'
+    col = f'contype="{c}" conaffinity="{g}" group="{ROBOT_GROUP}" condim="{PAD_CONDIM}" friction="1.2 0.02 0.001"'
     half_yaw = HAND_YAW / 2
     fingers = ""
     for name, sign in (("left", 1), ("right", -1)):

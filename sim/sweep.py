@@ -59,8 +59,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--physics", choices=("mjx", "native"), default="mjx")
     ap.add_argument("--resolution", type=int, default=64, help="square depth image (pixels)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--devices", type=int, default=0,
-                    help="CPU: virtual devices to shard envs over (0: leave XLA's default)")
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
+                    help="CPU: virtual devices to shard envs over (default: one per core; MJX's small "
+                         "ops use one thread each, so two devices ran 1.5x faster on 2 cores; 0: XLA's default)")
     ap.add_argument("--render", type=int, default=0, help="write a video of the first K rollouts")
     ap.add_argument("--chunk", type=int, default=64,
                     help="MJX: envs per compiled batch; larger sweeps run chunk after chunk")
