@@ -14,6 +14,7 @@ the rows here are this machine's CPU (or whichever backend jax uses, printed).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -64,11 +65,13 @@ def time_calls(fn, repeats: int) -> tuple[float, float, float]:
     return first, statistics.median(times), float(np.percentile(times, 90))
 
 
-def bench(name: str, size: int, depth: np.ndarray, repeats: int, export: bool) -> dict:
+def bench(name: str, size: int, depth: np.ndarray, repeats: int, export: bool, precision: str = "float32") -> dict:
     """One model: in-process predictor and exported program, end to end."""
     module = models.get(name, input_channels=1)
     variables = jax.jit(lambda k: module.init(k, jnp.zeros((1, size, size, 1)), train=False))(jax.random.key(0))
-    pred = GraspPredictor(module, variables, {"model": name}, Protocol("d", size, None, "benchmark"))
+    spec = {"model": name, "input_channels": 1, "overrides": {}}
+    module, variables = models.inference_model(spec, module, variables, precision, size)  # as GraspPredictor.load
+    pred = GraspPredictor(module, variables, spec, Protocol("d", size, None, "benchmark"))
     first, med, p90 = time_calls(lambda: pred(depth, intrinsics=INTR, top_k=5), repeats)
     row = {"model": name, "size": size, "params": models.registry.count(variables["params"]),
            "compile_s": first, "ms": med, "p90": p90, "exp_ms": float("nan")}
@@ -87,15 +90,22 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--sensor", default="480,640", help="H,W of the sensor depth image")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--no-export", action="store_true", help="skip timing the exported program")
+    ap.add_argument("--precision", choices=tuple(models.PRECISIONS), default="float32",
+                    help="network compute dtype (docs/PERFORMANCE.md)")
     args = ap.parse_args(argv)
+    if args.precision == "bfloat16":
+        from hrg_jax.runtime import enable_onednn
+
+        enable_onednn()  # before the first jax computation
     depth = sensor_depth(tuple(int(v) for v in args.sensor.split(",")))
     dev = jax.devices()[0]
     print(f"device: {dev.platform} ({dev.device_kind}), {jax.device_count()} device(s); sensor "
-          f"{depth.shape[0]}x{depth.shape[1]} depth, whole image -> network size; {args.repeats} timed calls")
+          f"{depth.shape[0]}x{depth.shape[1]} depth, whole image -> network size; {args.repeats} timed calls; "
+          f"{args.precision}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     rows = []
     for entry in args.models:
         name, _, size = entry.partition(":")
-        rows.append(bench(name, int(size or 224), depth, args.repeats, not args.no_export))
+        rows.append(bench(name, int(size or 224), depth, args.repeats, not args.no_export, args.precision))
         r = rows[-1]
         print(f"  {name}@{r['size']}: {r['ms']:.1f} ms (p90 {r['p90']:.1f}), exported {r['exp_ms']:.1f} ms, "
               f"first call {r['compile_s']:.1f} s", flush=True)
