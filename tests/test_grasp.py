@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from hrg_jax.grasp import (
+    Q_SIGMA,
     WIDTH_SCALE,
     corners_to_rect,
     decode,
@@ -162,3 +163,32 @@ def test_decode_batch_vmap_shapes() -> None:
     assert out.rects.shape == (3, 4, 5) and out.valid.shape == (3, 4) and out.scores.shape == (3, 4)
     single = decode_with_scores(maps["pos"][1], maps["cos"][1], maps["sin"][1], maps["width"][1], max_grasps=4)
     np.testing.assert_allclose(np.asarray(out.rects[1]), np.asarray(single.rects), atol=1e-5)
+
+
+def test_decode_peaks_follow_the_square_window_rule() -> None:
+    """Peaks = local maxima of smoothed Q over the full (2d+1)^2 window (computed here the slow
+    way, with scipy), above threshold, taken greedily with Chebyshev spacing > d. The decoder
+    computes the window max as a row max then a column max; the peaks must be the same."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(7)
+    for h, w, d in ((64, 80, 6), (96, 96, 20), (40, 30, 3)):
+        pos = ndimage.gaussian_filter(rng.random((h, w)), 3).astype(np.float32)
+        pos = (pos - pos.min()) / (pos.max() - pos.min())
+        zeros = np.zeros_like(pos)
+        dec = decode_with_scores(jnp.asarray(pos), jnp.asarray(zeros), jnp.asarray(zeros), jnp.asarray(zeros + 0.2),
+                                 max_grasps=8, min_distance=d, threshold=0.2)
+        q = np.asarray(gaussian_blur(jnp.asarray(pos), Q_SIGMA))
+        local = ndimage.maximum_filter(q, size=2 * d + 1, mode="constant", cval=-np.inf)
+        score = np.where((q >= local) & (q > 0.2), q, -np.inf)
+        want = []
+        for _ in range(8):
+            i = int(np.argmax(score))
+            if not np.isfinite(score.flat[i]):
+                break
+            r, c = divmod(i, w)
+            want.append((r, c))
+            score[max(r - d, 0): r + d + 1, max(c - d, 0): c + d + 1] = -np.inf
+        got = [(int(r), int(c)) for (r, c), v in zip(np.asarray(dec.rects)[:, :2], np.asarray(dec.valid)) if v]
+        assert got == want, (h, w, d)
+        assert len(want) >= 2
