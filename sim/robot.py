@@ -168,15 +168,17 @@ def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_p
         f'<custom><numeric name="max_contact_points" data="{max_contact_points}"/></custom>'
         if max_contact_points > 0 else ""
     )
-    # Solver: 10 iterations and 10 line-search steps, not the 5/8 of docs/FACTS.md §8's pick task.
-    # With 5/8, MJX let network grasps of boxes slip during the lift that native MuJoCo held
-    # with the same plan (open loop, 3 boxes, 400 envs: 74.8% vs 97.0%); with 10/10 on the
-    # first 64 of those envs MJX 63/64, native 62/64, for ~20% more MJX time.
+    # Solver: 10 iterations, not the 5 of docs/FACTS.md §8's pick task: with 5 (and 8 line-search
+    # steps) MJX let network grasps of boxes slip during the lift that native MuJoCo held with
+    # the same plan (open loop, 3 boxes, 400 envs: 74.8% vs 97.0%); with 10/10 on the first 64
+    # of those envs MJX 63/64, native 62/64. Line search: 5 steps, not 10: the same outcome in
+    # every env on both paths (64 envs x 3 boxes, oracle and GG-CNN closed loop), an MJX step
+    # ~1.5x faster (docs/SIM_TASKS.md).
     # impratio 10 (not 1): with 1, round objects crept out of the pads during the hold
     # (native oracle, spheres: 0/16 vs 16/16).
     return f"""<mujoco model="panda_grasp">
 <compiler angle="radian" autolimits="true"/>
-<option timestep="0.005" integrator="implicitfast" iterations="10" ls_iterations="10"
+<option timestep="0.005" integrator="implicitfast" iterations="10" ls_iterations="5"
  cone="pyramidal" impratio="10"><flag eulerdamp="disable"/></option>
 {numeric}
 <visual><global offwidth="640" offheight="480"/></visual>
