@@ -36,24 +36,25 @@ def test_onednn_flags_are_set_before_the_backend_starts_and_refused_after() -> N
     assert "cannot take effect" in out.stderr
 
 
-@pytest.mark.parametrize("kernel,stride,pad,cin", [(3, 1, 1, 16), (3, 2, 1, 16), (1, 1, 0, 16), (5, 2, 2, 3),
-                                                    (3, 1, 1, 4), (9, 3, 3, 1)])
-def test_dot_forms_equal_xla_convolution_and_its_gradient(kernel: int, stride: int, pad: int, cin: int) -> None:
+@pytest.mark.parametrize("form,kernel,stride,pad,cin", [("shift", 3, 1, 1, 16), ("im2col", 3, 2, 1, 16),
+                                                         ("dot", 1, 1, 0, 16), ("im2col", 5, 2, 2, 3),
+                                                         ("shift", 3, 1, 1, 4), ("im2col", 9, 3, 3, 1)])
+def test_dot_forms_equal_xla_convolution_and_its_gradient(form: str, kernel: int, stride: int, pad: int,
+                                                          cin: int) -> None:
     """Each lowering (shift, im2col, 1x1 dot) in float32 against XLA's convolution, values and
     both gradients (the shifted form has a hand-written VJP)."""
     rng = np.random.default_rng(kernel * 10 + stride)
     x = jnp.asarray(rng.normal(size=(2, 13, 11, cin)), jnp.float32)
     k = jnp.asarray(rng.normal(size=(kernel, kernel, cin, 8)), jnp.float32)
-    form = layers.conv_form(k.shape, stride)
 
     def dots(x: jax.Array, k: jax.Array) -> jax.Array:
         xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
-        w = layers.pack_kernel(k, stride)
+        if form == "shift":
+            return layers.shift_conv(xp, k.transpose(2, 0, 1, 3).reshape(cin, -1), kernel, kernel)
         n, h, wd, _ = xp.shape
         ho, wo = (h - kernel) // stride + 1, (wd - kernel) // stride + 1
-        if form == "shift":
-            return layers.shift_conv(xp, w, kernel, kernel)
-        return jnp.dot(layers.im2col(xp, kernel, kernel, stride).reshape(n * ho * wo, -1), w).reshape(n, ho, wo, -1)
+        patches = xp if form == "dot" else layers.im2col(xp, kernel, kernel, stride)
+        return jnp.dot(patches.reshape(n * ho * wo, -1), k.reshape(-1, 8)).reshape(n, ho, wo, -1)
 
     ref, ref_vjp = jax.vjp(lambda x, k: xla_conv(x, k, stride, pad), x, k)
     got, got_vjp = jax.vjp(dots, x, k)
@@ -61,7 +62,18 @@ def test_dot_forms_equal_xla_convolution_and_its_gradient(kernel: int, stride: i
     g = jnp.asarray(rng.normal(size=ref.shape), jnp.float32)
     for a, b in zip(got_vjp(g), ref_vjp(g)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3)
-    assert layers.unpack_kernel(layers.pack_kernel(k, stride), k.shape, stride).tolist() == k.tolist()
+
+
+def test_conv_form_by_dtype_and_width() -> None:
+    """float32 keeps XLA's convolution; bfloat16 uses dots only when both widths are large."""
+    assert layers.conv_form((3, 3, 64, 64), 1, jnp.float32) == "xla"
+    assert layers.conv_form((3, 3, 64, 64), 1, jnp.bfloat16) == "shift"
+    assert layers.conv_form((3, 3, 64, 64), 2, jnp.bfloat16) == "im2col"
+    assert layers.conv_form((1, 1, 64, 64), 1, jnp.bfloat16) == "dot"
+    assert layers.conv_form((3, 3, 16, 64), 1, jnp.bfloat16) == "xla32"
+    assert layers.conv_form((1, 1, 64, 1), 1, jnp.bfloat16) == "xla32"
+    packed = layers.pack_kernel(jnp.arange(3 * 3 * 64 * 32, dtype=jnp.float32).reshape(3, 3, 64, 32), 1, jnp.bfloat16)
+    assert packed.shape == (64, 9 * 32) and packed.dtype == jnp.bfloat16
 
 
 def test_packed_variables_give_the_same_bits() -> None:

@@ -23,12 +23,6 @@ HEADS = ("pos", "cos", "sin", "width")
 
 Padding = tuple[tuple[int, int], tuple[int, int]]
 
-# Below this many input channels a stride-1 convolution gathers patches (im2col) instead of
-# shifting its output: the shifted form contracts over the input channels alone, and a dot
-# with a contraction that short wastes most of the matrix unit.
-SHIFT_MIN_CHANNELS = 16
-
-
 # A 16-bit convolution with fewer input or output channels than this runs as a float32 XLA
 # convolution instead of a oneDNN dot: narrow dots leave the matrix unit mostly idle (GG-CNN,
 # 8-32 channels: 35 ms per 300 px image as dots, 14 ms so; HRG-Net W48's are all wider), and a
@@ -36,61 +30,56 @@ SHIFT_MIN_CHANNELS = 16
 MIN_DOT_FEATURES = 32
 
 
-def uses_dots(dtype: Dtype) -> bool:
-    """Whether `conv2d` lowers to dots: for 16-bit compute on CPU, where XLA's own convolution
-    has no fast kernel and oneDNN's bfloat16 dot uses the matrix unit. float32 keeps XLA's
-    convolution, which beats float32 dots here (docs/PERFORMANCE.md)."""
-    return jnp.dtype(dtype).itemsize == 2 and jax.default_backend() == "cpu"
-
-
-def conv_form(kernel_shape: tuple[int, ...], stride: int) -> str:
-    """How `conv2d` lowers a convolution on CPU: "dot" (1x1, stride 1), "shift" (stride 1,
-    enough input channels) or "im2col" (everything else)."""
-    kh, kw, cin, _ = kernel_shape
+def conv_form(kernel_shape: tuple[int, ...], stride: int, dtype: Dtype) -> str:
+    """How `conv2d` lowers a convolution: "xla" (XLA's convolution in `dtype`: float32 compute,
+    or not on CPU), "xla32" (XLA's convolution in float32: a 16-bit one too narrow for the
+    matrix unit), or one oneDNN dot for 16-bit compute on CPU, where XLA's convolution has no
+    fast kernel and oneDNN's bfloat16 dot uses AMX (docs/PERFORMANCE.md): "dot" (1x1, stride 1),
+    "shift" (stride 1) or "im2col" (strided). float32 keeps XLA's convolution, which beats
+    float32 dots here."""
+    kh, kw, cin, cout = kernel_shape
+    if jnp.dtype(dtype).itemsize != 2 or jax.default_backend() != "cpu":
+        return "xla"
+    if cin < MIN_DOT_FEATURES or cout < MIN_DOT_FEATURES:
+        return "xla32"
     if kh == kw == 1 and stride == 1:
         return "dot"
-    return "shift" if stride == 1 and cin >= SHIFT_MIN_CHANNELS else "im2col"
+    return "shift" if stride == 1 else "im2col"
 
 
-def pack_kernel(kernel: Array, stride: int) -> Array:
-    """The HWIO kernel laid out as the matrix `conv2d` multiplies by: [cin, kh*kw*cout] for
-    the shifted form (taps side by side), [kh*kw*cin, cout] otherwise (a free reshape)."""
+def pack_kernel(kernel: Array, stride: int, dtype: Dtype) -> Array:
+    """The HWIO kernel as `conv2d` uses it, cast to `dtype`: for the shifted form the matrix
+    [cin, kh*kw*cout] (taps side by side); otherwise the kernel itself."""
     kh, kw, cin, cout = kernel.shape
-    if conv_form(kernel.shape, stride) == "shift":
-        return kernel.transpose(2, 0, 1, 3).reshape(cin, kh * kw * cout)
-    return kernel.reshape(kh * kw * cin, cout)
+    form = conv_form(kernel.shape, stride, dtype)
+    if form == "shift":
+        kernel = kernel.transpose(2, 0, 1, 3).reshape(cin, kh * kw * cout)
+    return kernel.astype(dtype)  # "xla32" too: conv2d widens it again, as it does the input
 
 
 def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape: tuple[int, int, int, int] | None = None) -> Array:
-    """NHWC convolution with an HWIO kernel (or its `pack_kernel` matrix and `kernel_shape`).
-
-    XLA:CPU runs convolutions through Eigen at about 100 GFLOP/s here, while a dot goes to
-    oneDNN, which uses the CPU's matrix unit for bfloat16 (AMX; docs/PERFORMANCE.md). So on
-    CPU every convolution becomes one dot: a 1x1 conv directly; a stride-1 conv multiplies
-    the padded input by all kh*kw taps at once and sums the kh*kw shifted slices of the
-    product (one fused pass, accumulated in float32); a strided conv (or one with few input
-    channels) gathers its patches first (im2col). Other backends keep XLA's convolution.
-    """
-    shape = tuple(kernel.shape) if kernel.ndim == 4 else tuple(kernel_shape)
+    """NHWC convolution by an HWIO kernel, or by its `pack_kernel` form (then `kernel_shape`
+    gives the HWIO shape), lowered as `conv_form` says: a 1x1 conv is one dot; a stride-1 conv
+    multiplies the padded input by all kh*kw taps at once and sums the shifted tap slices of
+    the product (`shift_conv`); a strided conv gathers its patches first (im2col)."""
+    shape = tuple(kernel_shape or kernel.shape)
     kh, kw, cin, cout = shape
-    if not uses_dots(x.dtype):
-        k = kernel if kernel.ndim == 4 else unpack_kernel(kernel, shape, stride)
-        return lax.conv_general_dilated(x, k, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
-    w = kernel if kernel.ndim == 2 else pack_kernel(kernel, stride)
-    if cout < MIN_DOT_FEATURES or cin < MIN_DOT_FEATURES:  # too narrow for the matrix unit: float32 XLA conv
-        k = (kernel if kernel.ndim == 4 else unpack_kernel(kernel, shape, stride)).astype(jnp.float32)
-        return conv2d(x.astype(jnp.float32), k, stride, padding).astype(x.dtype)
+    form = conv_form(shape, stride, x.dtype)
+    if form in ("xla", "xla32"):
+        xc = x.astype(jnp.float32) if form == "xla32" else x
+        y = lax.conv_general_dilated(xc, kernel.astype(xc.dtype), (stride, stride), padding,
+                                     dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return y.astype(x.dtype)
+    w = kernel if kernel.ndim == 2 else pack_kernel(kernel, stride, x.dtype)
     (pt, pb), (pl, pr) = padding
     if pt or pb or pl or pr:
         x = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
-    n, h, wd, _ = x.shape
-    ho, wo = (h - kh) // stride + 1, (wd - kw) // stride + 1
-    form = conv_form(shape, stride)
-    if form == "dot":
-        return jnp.dot(x.reshape(-1, cin), w).reshape(n, ho, wo, cout)
     if form == "shift":
         return shift_conv(x, w, kh, kw)
-    return jnp.dot(im2col(x, kh, kw, stride).reshape(-1, kh * kw * cin), w).reshape(n, ho, wo, cout)
+    n, h, wd, _ = x.shape
+    ho, wo = (h - kh) // stride + 1, (wd - kw) // stride + 1
+    patches = x if form == "dot" else im2col(x, kh, kw, stride)
+    return jnp.dot(patches.reshape(-1, kh * kw * cin), w.reshape(kh * kw * cin, cout)).reshape(n, ho, wo, cout)
 
 
 def im2col(x: Array, kh: int, kw: int, stride: int) -> Array:
@@ -153,20 +142,12 @@ def _shift_conv_bwd(kh: int, kw: int, res: tuple[Array, Array], g: Array) -> tup
 shift_conv.defvjp(_shift_conv_fwd, _shift_conv_bwd)
 
 
-def unpack_kernel(w: Array, shape: tuple[int, int, int, int], stride: int) -> Array:
-    """Inverse of `pack_kernel`."""
-    kh, kw, cin, cout = shape
-    if conv_form(shape, stride) == "shift":
-        return w.reshape(cin, kh, kw, cout).transpose(1, 2, 0, 3)
-    return w.reshape(shape)
-
-
 class Conv(nn.Module):
     """A 2-D convolution with flax nn.Conv's parameters ("kernel" HWIO, "bias"), run by `conv2d`.
 
-    `prepare_inference` (hrg_jax/models) stores each kernel packed and cast to the compute
-    dtype in the "packed" collection; when it is present the layer uses it instead of
-    repacking its float32 kernel on every call.
+    `prepare_inference` (hrg_jax/models) stores each kernel's `pack_kernel` form in the
+    "packed" collection; when it is present the layer uses it instead of re-laying-out and
+    casting its float32 kernel on every call.
     """
 
     features: int
@@ -186,10 +167,10 @@ class Conv(nn.Module):
         if self.has_variable("packed", "kernel"):
             w = self.get_variable("packed", "kernel")
         else:
-            w = (pack_kernel(kernel, self.strides[0]) if uses_dots(dtype) else kernel).astype(dtype)
+            w = pack_kernel(kernel, self.strides[0], dtype)
             if self.is_mutable_collection("packed") and not self.is_initializing():
                 self.put_variable("packed", "kernel", w)
-        y = conv2d(x.astype(dtype), w.astype(dtype), self.strides[0], self.padding, shape)
+        y = conv2d(x.astype(dtype), w, self.strides[0], self.padding, shape)
         return y if bias is None else y + bias.astype(dtype)
 
 
