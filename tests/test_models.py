@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -119,7 +120,8 @@ def test_batchnorm_matches_torch_in_training_and_evaluation() -> None:
 
 
 @pytest.mark.parametrize("src, dst", [((7, 7), (56, 56)), ((5, 3), (13, 11)), ((2, 2), (4, 4)),
-                                      ((16, 16), (5, 5)), ((13, 9), (7, 4)), ((12, 12), (6, 6))])
+                                      ((16, 16), (5, 5)), ((13, 9), (7, 4)), ((12, 12), (6, 6)),
+                                      ((7, 5), (14, 20)), ((3, 3), (24, 3)), ((1, 4), (4, 8))])
 def test_bilinear_resize_matches_torch_align_corners_false(src: tuple, dst: tuple) -> None:
     x = np.random.default_rng(2).normal(size=(2, *src, 3)).astype(np.float32)
     ref = nhwc(F.interpolate(nchw(x), size=dst, mode="bilinear", align_corners=False))
@@ -171,6 +173,73 @@ def test_hrgnet_training_step_matches_torch() -> None:
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5), upd["batch_stats"], after)
 
 
+# --- faster forms of the same maps (docs/PERFORMANCE.md) ----------------------------------------
+
+@pytest.mark.parametrize("k, s, p, cin, cout", [
+    (3, 1, 1, 8, 2), (3, 2, 1, 16, 2), (1, 1, 0, 6, 3),  # narrow output: shifted output gradient
+    (9, 3, 4, 2, 3), (5, 2, 2, 3, 2), (4, 2, 1, 2, 3), (1, 2, 0, 3, 4), (2, 1, 0, 2, 5)])  # im2col
+def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: int, cin: int, cout: int) -> None:
+    rng = np.random.default_rng(7)
+    x = jnp.asarray(rng.normal(size=(3, 11, 12, cin)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(k, k, cin, cout)), jnp.float32)
+    pad = ((p, p), (p, p))
+    y, vjp = jax.vjp(lambda x, w: layers.xla_conv(x, w, s, pad), x, w)
+    y0, vjp0 = jax.vjp(lambda x, w: layers._lax_conv(x, w, s, pad), x, w)
+    g = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
+    np.testing.assert_array_equal(np.asarray(y), np.asarray(y0))
+    for got, ref in zip(vjp(g), vjp0(g)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("n, k, o, max_bytes", [(6, 40, 3, 64 << 20), (6, 3, 40, 64 << 20), (5, 8, 8, 600), (1, 4, 4, 64)])
+def test_batched_gram_is_the_product_over_all_rows(n: int, k: int, o: int, max_bytes: int) -> None:
+    rng = np.random.default_rng(8)
+    a, b = rng.normal(size=(n, 13, k)).astype(np.float32), rng.normal(size=(n, 13, o)).astype(np.float32)
+    got = layers.batched_gram(jnp.asarray(a), jnp.asarray(b), max_bytes)
+    np.testing.assert_allclose(np.asarray(got), a.reshape(-1, k).T @ b.reshape(-1, o), rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("src, dst", [((7, 5), (56, 10)), ((1, 3), (4, 9)), ((2, 6), (6, 6)), ((4, 4), (32, 32))])
+def test_upsampling_gradient_equals_the_dense_resize_gradient(src: tuple, dst: tuple) -> None:
+    rng = np.random.default_rng(11)
+    x = jnp.asarray(rng.normal(size=(2, *src, 3)), jnp.float32)
+    g = jnp.asarray(rng.normal(size=(2, *dst, 3)), jnp.float32)
+    _, vjp = jax.vjp(lambda x: layers.resize_bilinear(x, dst), x)
+    _, vjp_dense = jax.vjp(lambda x: jax.image.resize(x, (2, *dst, 3), "bilinear", antialias=False), x)
+    np.testing.assert_allclose(np.asarray(vjp(g)[0]), np.asarray(vjp_dense(g)[0]), rtol=1e-5, atol=1e-5)
+
+
+def test_upsampled_concat_conv_equals_the_conv_of_the_concatenation() -> None:
+    rng = np.random.default_rng(9)
+    xs = [jnp.asarray(rng.normal(size=(2, 16 // 2**i, 16 // 2**i, 3 + i)), jnp.float32) for i in range(4)]
+    layer = layers.UpsampledConcatConv1x1(7)
+    v = layer.init(jax.random.key(0), xs)
+    assert jax.tree_util.tree_map(jnp.shape, v) == {"params": {"kernel": (1, 1, 18, 7), "bias": (7,)}}
+    v = jax.tree_util.tree_map(lambda t: t + 0.1, v)  # a non-zero bias
+    cat = jnp.concatenate([xs[0]] + [layers.resize_bilinear(x, (16, 16)) for x in xs[1:]], axis=-1)
+    ref = layers.conv(7, 1, padding=0, name="c").apply(v, cat)
+    np.testing.assert_allclose(np.asarray(layer.apply(v, xs)), np.asarray(ref), rtol=1e-5, atol=1e-5)
+
+
+def test_the_four_heads_run_as_one_conv_with_the_parameters_and_init_of_four() -> None:
+    class Four(nn.Module):
+        @nn.compact
+        def __call__(self, x: jax.Array) -> dict:
+            return {k: layers.conv(1, 2, padding=0, name=f"{k}_output")(x)[..., 0] for k in layers.HEADS}
+
+    class One(nn.Module):
+        @nn.compact
+        def __call__(self, x: jax.Array) -> dict:
+            return layers.heads(x, 2)
+
+    x = jnp.asarray(np.random.default_rng(10).normal(size=(2, 9, 8, 5)), jnp.float32)
+    v4, v1 = Four().init(jax.random.key(3), x), One().init(jax.random.key(3), x)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, v1, v4)  # same tree, same initial values
+    out1, out4 = One().apply(v1, x), Four().apply(v4, x)
+    for k in layers.HEADS:
+        np.testing.assert_allclose(np.asarray(out1[k]), np.asarray(out4[k]), rtol=1e-6, atol=1e-6)
+
+
 # --- exported model format -----------------------------------------------------------------------
 
 def test_save_and_load_roundtrip(tmp_path) -> None:
@@ -182,7 +251,7 @@ def test_save_and_load_roundtrip(tmp_path) -> None:
     assert spec["width_scale"] == 150.0 and spec["overrides"] == {"layer_fusion": False}
     pred = models.load(tmp_path / "exp")
     assert pred.spec["input"] == "d" and pred.module == m
-    ref = m.apply(v, x, train=False)
+    ref = jax.jit(lambda v, x: m.apply(v, x, train=False))(v, x)  # the predictor is jitted too
     out = pred(np.asarray(x))
     for k in layers.HEADS:
         np.testing.assert_array_equal(np.asarray(out[k]), np.asarray(ref[k]))

@@ -7,7 +7,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 
-from hrg_jax.models.layers import ConvTranspose, Dtype, check_input, conv, fit_to, heads
+from hrg_jax.models.layers import ConvTranspose, Dtype, check_input, conv, fit_to, head_maps, split_heads
 from hrg_jax.models.registry import make_config, register
 
 Array = jax.Array
@@ -40,7 +40,7 @@ class GGCNN(nn.Module):
         x = nn.relu(ConvTranspose(f[5], 9, 3, 3, 1, dtype=d, name="convt3")(x))
         # The 2x2 heads give exactly the input size when it is a multiple of 12 plus 0..2
         # (300 -> 300); otherwise crop/pad at the bottom-right so pixels stay aligned.
-        return {k: fit_to(v[..., None], size)[..., 0] for k, v in heads(x, 2, dtype=d).items()}
+        return split_heads(fit_to(head_maps(x, 2, dtype=d), size))
 
 
 @register("ggcnn")

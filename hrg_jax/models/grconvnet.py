@@ -7,7 +7,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 
-from hrg_jax.models.layers import BatchNorm, ConvTranspose, Dtype, check_input, conv, fit_to, heads
+from hrg_jax.models.layers import BatchNorm, ConvTranspose, Dtype, check_input, conv, fit_to, head_maps, split_heads
 from hrg_jax.models.registry import make_config, register
 
 Array = jax.Array
@@ -57,7 +57,7 @@ class GRConvNet(nn.Module):
         x = ConvTranspose(c, 9, 1, 4, 0, dtype=d, name="conv6")(x)
         if self.config.dropout > 0:
             x = nn.Dropout(self.config.dropout, deterministic=not train)(x)
-        return {k: fit_to(v[..., None], size)[..., 0] for k, v in heads(x, 2, dtype=d).items()}
+        return split_heads(fit_to(head_maps(x, 2, dtype=d), size))
 
 
 @register("grconvnet")

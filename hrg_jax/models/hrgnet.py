@@ -13,7 +13,16 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from hrg_jax.models.layers import BatchNorm, Dtype, check_input, conv, heads, resize_bilinear
+from hrg_jax.models.layers import (
+    BatchNorm,
+    Dtype,
+    UpsampledConcatConv1x1,
+    check_input,
+    conv,
+    head_maps,
+    resize_bilinear,
+    split_heads,
+)
 from hrg_jax.models.registry import make_config, register
 
 Array = jax.Array
@@ -164,16 +173,18 @@ class HRGNet(nn.Module):
                 xs = HRModule(tuple(cur), blocks, dtype=d, name=f"stage{s + 2}.{m}")(xs, train)
             pre = cur
         # Head (paper §III-E): layer fusion concatenates all upsampled branches.
-        if cfg.layer_fusion:
-            hw = xs[0].shape[1:3]
-            x = jnp.concatenate([xs[0]] + [resize_bilinear(y, hw) for y in xs[1:]], axis=-1)
-        else:
-            x = xs[0]
-        x = conv(x.shape[-1], 1, padding=0, name="last_layer.0", dtype=d)(x)
+        # The 1x1 conv of the concatenation runs per branch before the upsampling (the same
+        # map, 8x fewer multiply-adds for W18-small: layers.UpsampledConcatConv1x1).
+        fused = xs if cfg.layer_fusion else xs[:1]
+        width = sum(y.shape[-1] for y in fused)
+        x = UpsampledConcatConv1x1(width, dtype=d, name="last_layer.0")(fused)
         x = nn.relu(BatchNorm(name="last_layer.1", dtype=d)(x, train))
         x = conv(cfg.head_channels, 1, padding=0, name="last_layer.3", dtype=d)(x)
-        x = resize_bilinear(x, size)
-        return heads(x, 1, dtype=d)
+        # The authors upsample last_layer's output to the input size, then apply the 1x1
+        # heads. Both are linear and each resized pixel's weights sum to one, so the heads
+        # go first here, at 1/4 resolution: the same maps, 4 channels resized instead of
+        # head_channels and the heads on 16x fewer pixels (docs/PERFORMANCE.md).
+        return split_heads(resize_bilinear(head_maps(x, 1, dtype=d), size))
 
 
 def _builder(base: HRNetConfig, model: str):  # noqa: ANN202

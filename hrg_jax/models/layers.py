@@ -67,9 +67,7 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
     form = conv_form(shape, stride, x.dtype)
     if form in ("xla", "xla32"):
         xc = x.astype(jnp.float32) if form == "xla32" else x
-        y = lax.conv_general_dilated(xc, kernel.astype(xc.dtype), (stride, stride), padding,
-                                     dimension_numbers=("NHWC", "HWIO", "NHWC"))
-        return y.astype(x.dtype)
+        return xla_conv(xc, kernel.astype(xc.dtype), stride, padding).astype(x.dtype)
     w = kernel if kernel.ndim == 2 else pack_kernel(kernel, stride, x.dtype)
     (pt, pb), (pl, pr) = padding
     if pt or pb or pl or pr:
@@ -80,6 +78,69 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
     ho, wo = (h - kh) // stride + 1, (wd - kw) // stride + 1
     patches = x if form == "dot" else im2col(x, kh, kw, stride)
     return jnp.dot(patches.reshape(-1, kh * kw * cin), w.reshape(kh * kw * cin, cout)).reshape(n, ho, wo, cout)
+
+
+def _lax_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
+    return lax.conv_general_dilated(x, w, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def xla_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
+    """XLA's NHWC convolution by an HWIO kernel, with the kernel gradient as one dot.
+
+    XLA:CPU's own kernel gradient is a convolution whose window is the whole image, on
+    activations first transposed to channels-major: 5 GFLOP/s and 40-60% of a training
+    step (docs/PERFORMANCE.md). Here it is im2col(x)^T @ g, a plain matrix product; the
+    input gradient stays XLA's (the transpose of the forward convolution).
+    """
+    return _lax_conv(x, w, stride, padding)
+
+
+def _xla_conv_fwd(x: Array, w: Array, stride: int, padding: Padding) -> tuple[Array, tuple[Array, Array]]:
+    return _lax_conv(x, w, stride, padding), (x, w)
+
+
+def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Array) -> tuple[Array, Array]:
+    x, w = res
+    kh, kw, cin, cout = w.shape
+    (dx,) = jax.linear_transpose(lambda x_: _lax_conv(x_, w, stride, padding), x)(g)
+    (pt, pb), (pl, pr) = padding
+    xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0))) if pt or pb or pl or pr else x
+    n, ho, wo = g.shape[:3]
+    hp, wp = xp.shape[1:3]
+    if cout * hp * wp < cin * ho * wo:
+        # Fewer bytes to shift the output gradient than to gather input patches (a wide input,
+        # a narrow output): tap (i, j) pairs xp[p] with g placed at offset (i, j) on xp's grid
+        # (every stride-th position), so dw[i, j] = sum_p xp[p]^T g_ij[p].
+        taps = [lax.pad(g, jnp.zeros((), g.dtype),
+                        ((0, 0, 0), (i, hp - i - (ho - 1) * stride - 1, stride - 1),
+                         (j, wp - j - (wo - 1) * stride - 1, stride - 1), (0, 0, 0)))
+                for i in range(kh) for j in range(kw)]
+        shifted = jnp.concatenate(taps, axis=-1).reshape(n, hp * wp, kh * kw * cout)
+        dw = batched_gram(xp.reshape(n, hp * wp, cin), shifted)  # [cin, (i, j, o)]
+        return dx, dw.reshape(cin, kh, kw, cout).transpose(1, 2, 0, 3).astype(w.dtype)
+    patches = im2col(xp, kh, kw, stride)[:, :ho, :wo]
+    dw = batched_gram(patches.reshape(n, ho * wo, -1), g.reshape(n, ho * wo, cout))
+    return dx, dw.reshape(kh, kw, cin, cout).astype(w.dtype)
+
+
+def batched_gram(a: Array, b: Array, max_bytes: int = 64 << 20) -> Array:
+    """sum_n a[n]^T @ b[n] for a [n, m, k], b [n, m, o]: one product per chunk of images, then
+    their sum, with the wider of k and o as the product's minor dimension. XLA:CPU runs the
+    single product that contracts all n*m rows 2-5x slower, and the narrow-minor one up to 4x
+    slower (measured on the shapes of a training step, docs/PERFORMANCE.md)."""
+    n, m, k = a.shape
+    o = b.shape[-1]
+    chunks = n
+    while chunks > 1 and (chunks * k * o * 4 > max_bytes or n % chunks):
+        chunks -= 1
+    a, b = a.reshape(chunks, -1, k), b.reshape(chunks, -1, o)
+    if k >= o:
+        return jnp.einsum("cmo,cmk->cok", b, a).sum(0).T
+    return jnp.einsum("cmk,cmo->cko", a, b).sum(0)
+
+
+xla_conv.defvjp(_xla_conv_fwd, _xla_conv_bwd)
 
 
 def im2col(x: Array, kh: int, kw: int, stride: int) -> Array:
@@ -172,6 +233,32 @@ class Conv(nn.Module):
                 self.put_variable("packed", "kernel", w)
         y = conv2d(x.astype(dtype), w, self.strides[0], self.padding, shape)
         return y if bias is None else y + bias.astype(dtype)
+
+
+class UpsampledConcatConv1x1(nn.Module):
+    """A 1x1 `Conv` of the channel concatenation of maps bilinearly resized to the first one's
+    size, computed as sum_j resize(x_j @ kernel_j) + bias: both are linear and each resized
+    pixel's weights sum to one, so this equals conv(concat(x_0, resize(x_1), ...)) while
+    multiplying every map at its own resolution. The parameters are `Conv`'s ("kernel"
+    [1, 1, sum c_j, features], "bias"), so a checkpoint does not tell the two apart."""
+
+    features: int
+    dtype: Dtype | None = None
+
+    @nn.compact
+    def __call__(self, xs: list[Array]) -> Array:
+        shape = (1, 1, sum(x.shape[-1] for x in xs), self.features)
+        kernel = self.param("kernel", torch_kernel_init, shape)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        dtype = self.dtype or xs[0].dtype
+        hw, start, acc = xs[0].shape[1:3], 0, None
+        for x in xs:
+            k = kernel[:, :, start: start + x.shape[-1]]
+            start += x.shape[-1]
+            z = conv2d(x.astype(dtype), pack_kernel(k, 1, dtype), 1, ((0, 0), (0, 0)), k.shape)
+            z = resize_bilinear(z.astype(jnp.float32), hw)
+            acc = z if acc is None else acc + z
+        return (acc + bias).astype(dtype)
 
 
 def conv(
@@ -304,7 +391,74 @@ def resize_bilinear(x: Array, size: tuple[int, int]) -> Array:
     n, h, w, c = x.shape
     if (h, w) == tuple(size):
         return x
+    if size[0] % h == 0 and size[1] % w == 0:
+        return _upsample_axis(_upsample_axis(x, size[0] // h, 1), size[1] // w, 2)
     return jax.image.resize(x, (n, size[0], size[1], c), "bilinear", antialias=False)
+
+
+def _phase_offset(r: int, s: int) -> float:
+    """Where output s*i + r of a half-pixel upsampling by s samples, relative to input i."""
+    return (r + 0.5) / s - 0.5
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2))
+def _upsample_axis(x: Array, s: int, axis: int) -> Array:
+    """Half-pixel bilinear upsampling by an integer factor `s` along `axis`, as a two-tap
+    stencil: output s*i + r samples input i + f_r, f_r = (r + 0.5)/s - 0.5, so it blends x[i]
+    with x[i-1] (f_r < 0) or x[i+1] (f_r > 0); the edges repeat (PyTorch clamps the source
+    coordinate there). jax.image.resize computes the same values as a dense [out, in] matrix
+    product per axis, 8-56 multiply-adds per output instead of 2 (docs/PERFORMANCE.md).
+
+    The gradient is the adjoint stencil, written out: autodiff of the edge padding and the
+    phase interleave made several full-size passes over the cotangent.
+    """
+    if s == 1:
+        return x
+    n = x.shape[axis]
+    xp = jnp.pad(x, _axis_pad(x.ndim, axis, 1, 1), mode="edge")
+    prev, nxt = lax.slice_in_dim(xp, 0, n, axis=axis), lax.slice_in_dim(xp, 2, n + 2, axis=axis)
+    phases = []
+    for r in range(s):
+        f = _phase_offset(r, s)
+        phases.append(x if f == 0 else (1 - abs(f)) * x + abs(f) * (prev if f < 0 else nxt))
+    y = jnp.stack(phases, axis=axis + 1)
+    return y.reshape(*x.shape[:axis], n * s, *x.shape[axis + 1:])
+
+
+def _axis_pad(ndim: int, axis: int, lo: int, hi: int) -> list[tuple[int, int]]:
+    pad = [(0, 0)] * ndim
+    pad[axis] = (lo, hi)
+    return pad
+
+
+def _upsample_axis_fwd(x: Array, s: int, axis: int) -> tuple[Array, None]:
+    return _upsample_axis(x, s, axis), None
+
+
+def _upsample_axis_bwd(s: int, axis: int, _: None, g: Array) -> tuple[Array]:
+    if s == 1:
+        return (g,)
+    n = g.shape[axis] // s
+    g = g.reshape(*g.shape[:axis], n, s, *g.shape[axis + 1:])
+    centre = to_prev = to_next = 0.0
+    for r in range(s):
+        f = _phase_offset(r, s)
+        gr = lax.index_in_dim(g, r, axis=axis + 1, keepdims=False)
+        centre = centre + (1 - abs(f)) * gr
+        if f < 0:
+            to_prev = to_prev + abs(f) * gr  # belongs to x[i-1]; x[0] itself at i = 0
+        elif f > 0:
+            to_next = to_next + f * gr  # belongs to x[i+1]; x[n-1] itself at i = n-1
+    nd, sl = centre.ndim, lax.slice_in_dim
+    dx = (centre
+          + jnp.pad(sl(to_prev, 1, n, axis=axis), _axis_pad(nd, axis, 0, 1))
+          + jnp.pad(sl(to_prev, 0, 1, axis=axis), _axis_pad(nd, axis, 0, n - 1))
+          + jnp.pad(sl(to_next, 0, n - 1, axis=axis), _axis_pad(nd, axis, 1, 0))
+          + jnp.pad(sl(to_next, n - 1, n, axis=axis), _axis_pad(nd, axis, n - 1, 0)))
+    return (dx,)
+
+
+_upsample_axis.defvjp(_upsample_axis_fwd, _upsample_axis_bwd)
 
 
 def fit_to(x: Array, size: tuple[int, int]) -> Array:
@@ -317,12 +471,41 @@ def fit_to(x: Array, size: tuple[int, int]) -> Array:
     return x
 
 
+class ConvParams(nn.Module):
+    """A `Conv`'s parameters ("kernel" HWIO, "bias", same initialisers) without its call, for
+    layers that run several convolutions as one."""
+
+    kernel_shape: tuple[int, int, int, int]
+
+    @nn.compact
+    def __call__(self) -> tuple[Array, Array]:
+        kernel = self.param("kernel", torch_kernel_init, self.kernel_shape)
+        return kernel, self.param("bias", nn.initializers.zeros, (self.kernel_shape[-1],))
+
+
+def head_maps(x: Array, kernel: int, dtype: Dtype | None = None) -> Array:
+    """The four linear grasp heads (pos, cos, sin, width; each one `Conv` named "<k>_output"),
+    run as one convolution with four output channels: [N, H', W', 4] float32 (VALID).
+
+    One conv instead of four reads the features once, forward and backward (GG-CNN's 300 px
+    heads took a third of its training step as four).
+    """
+    params = [ConvParams((kernel, kernel, x.shape[-1], 1), name=f"{k}_output")() for k in HEADS]
+    w = jnp.concatenate([k for k, _ in params], axis=-1)
+    b = jnp.concatenate([b for _, b in params])
+    d = dtype or x.dtype
+    y = conv2d(x.astype(d), pack_kernel(w, 1, d), 1, ((0, 0), (0, 0)), w.shape) + b.astype(d)
+    return y.astype(jnp.float32)
+
+
+def split_heads(y: Array) -> dict[str, Array]:
+    """[..., 4] head maps -> {pos, cos, sin, width}."""
+    return {k: y[..., i] for i, k in enumerate(HEADS)}
+
+
 def heads(x: Array, kernel: int, dtype: Dtype | None = None) -> dict[str, Array]:
     """The four linear grasp heads (pos, cos, sin, width), each [N, H, W] float32."""
-    return {
-        k: conv(1, kernel, padding=0, name=f"{k}_output", dtype=dtype)(x)[..., 0].astype(jnp.float32)
-        for k in HEADS
-    }
+    return split_heads(head_maps(x, kernel, dtype))
 
 
 def check_input(x: Array, input_channels: int, model: str) -> None:
