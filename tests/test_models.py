@@ -176,7 +176,7 @@ def test_hrgnet_training_step_matches_torch() -> None:
 # --- faster forms of the same maps (docs/PERFORMANCE.md) ----------------------------------------
 
 @pytest.mark.parametrize("k, s, p, cin, cout", [
-    (3, 1, 1, 8, 2), (3, 2, 1, 16, 2), (1, 1, 0, 6, 3),  # narrow output: shifted output gradient
+    (3, 1, 1, 8, 2), (3, 2, 1, 16, 2), (1, 1, 0, 6, 3), (3, 1, 1, 4, 4),  # shifted output gradient
     (9, 3, 4, 2, 3), (5, 2, 2, 3, 2), (4, 2, 1, 2, 3), (1, 2, 0, 3, 4), (2, 1, 0, 2, 5)])  # im2col
 def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: int, cin: int, cout: int) -> None:
     rng = np.random.default_rng(7)

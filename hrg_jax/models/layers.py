@@ -80,6 +80,13 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
     return jnp.dot(patches.reshape(-1, kh * kw * cin), w.reshape(kh * kw * cin, cout)).reshape(n, ho, wo, cout)
 
 
+# im2col's patches cost about this many times their bytes against the shifted output
+# gradient's: XLA copies each tap's slice, then concatenates the copies, where the shifted
+# gradient's padding fuses into its concatenation (W18-small train step, batch 8: 5-20% faster
+# in three alternating pairs of runs at 2.5 than at 1).
+IM2COL_COST = 2.5
+
+
 def _lax_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
     return lax.conv_general_dilated(x, w, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
 
@@ -103,15 +110,15 @@ def _xla_conv_fwd(x: Array, w: Array, stride: int, padding: Padding) -> tuple[Ar
 def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Array) -> tuple[Array, Array]:
     x, w = res
     kh, kw, cin, cout = w.shape
-    (dx,) = jax.linear_transpose(lambda x_: _lax_conv(x_, w, stride, padding), x)(g)
+    dx = _conv_input_grad(g, w, x, stride, padding)
     (pt, pb), (pl, pr) = padding
     xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0))) if pt or pb or pl or pr else x
     n, ho, wo = g.shape[:3]
     hp, wp = xp.shape[1:3]
-    if cout * hp * wp < cin * ho * wo:
-        # Fewer bytes to shift the output gradient than to gather input patches (a wide input,
-        # a narrow output): tap (i, j) pairs xp[p] with g placed at offset (i, j) on xp's grid
-        # (every stride-th position), so dw[i, j] = sum_p xp[p]^T g_ij[p].
+    if cout * hp * wp < IM2COL_COST * cin * ho * wo:
+        # Fewer bytes to shift the output gradient than to gather input patches (a narrow or
+        # equal-width output): tap (i, j) pairs xp[p] with g placed at offset (i, j) on xp's
+        # grid (every stride-th position), so dw[i, j] = sum_p xp[p]^T g_ij[p].
         taps = [lax.pad(g, jnp.zeros((), g.dtype),
                         ((0, 0, 0), (i, hp - i - (ho - 1) * stride - 1, stride - 1),
                          (j, wp - j - (wo - 1) * stride - 1, stride - 1), (0, 0, 0)))
@@ -122,6 +129,23 @@ def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Ar
     patches = im2col(xp, kh, kw, stride)[:, :ho, :wo]
     dw = batched_gram(patches.reshape(n, ho * wo, -1), g.reshape(n, ho * wo, cout))
     return dx, dw.reshape(kh, kw, cin, cout).astype(w.dtype)
+
+
+def _conv_input_grad(g: Array, w: Array, x: Array, stride: int, padding: Padding) -> Array:
+    """The input gradient of `_lax_conv`: for a strided square conv with symmetric padding,
+    the transposed convolution in its sub-pixel form (one stride-1 conv, then depth-to-space);
+    otherwise XLA's own transpose. XLA:CPU's input gradient of a strided conv is an
+    input-dilated convolution on a slow path: 14% of a W18-small train step at batch 32
+    (docs/PERFORMANCE.md)."""
+    (pt, pb), (pl, pr) = padding
+    k = w.shape[0]
+    if stride > 1 and w.shape[1] == k and pt == pb == pl == pr and pt <= k - 1:
+        op_h = x.shape[1] - ((g.shape[1] - 1) * stride - 2 * pt + k)
+        op_w = x.shape[2] - ((g.shape[2] - 1) * stride - 2 * pt + k)
+        if 0 <= op_h < stride and 0 <= op_w < stride:
+            return conv_transpose_subpixel(g, w, stride, pt, op_h, g.dtype, op_w)
+    (dx,) = jax.linear_transpose(lambda x_: _lax_conv(x_, w, stride, padding), x)(g)
+    return dx
 
 
 def batched_gram(a: Array, b: Array, max_bytes: int = 64 << 20) -> Array:
@@ -318,7 +342,8 @@ class ConvTranspose(nn.Module):
         return y
 
 
-def conv_transpose_subpixel(x: Array, kernel: Array, s: int, p: int, op: int, dtype: Dtype) -> Array:
+def conv_transpose_subpixel(x: Array, kernel: Array, s: int, p: int, op: int, dtype: Dtype,
+                            op_w: int | None = None) -> Array:
     """PyTorch ConvTranspose2d as one stride-1 convolution and a depth-to-space interleave.
 
     Output o, t = o + p = s*m + phase: y[o] = sum_j x[m - j] w[phase + s*j]. All s*s phases
@@ -330,7 +355,8 @@ def conv_transpose_subpixel(x: Array, kernel: Array, s: int, p: int, op: int, dt
     n, h, w, _ = x.shape
     k, o = kernel.shape[0], kernel.shape[2]
     jt = -(-k // s)
-    hout, wout = (h - 1) * s - 2 * p + k + op, (w - 1) * s - 2 * p + k + op
+    op_w = op if op_w is None else op_w  # output_padding along the width, if it differs
+    hout, wout = (h - 1) * s - 2 * p + k + op, (w - 1) * s - 2 * p + k + op_w
     m0 = p // s  # first needed m; last needed m is ceil((p + out) / s) - 1
     m1h, m1w = -(-(p + hout) // s), -(-(p + wout) // s)
     wt = jnp.pad(kernel, ((0, jt * s - k), (0, jt * s - k), (0, 0), (0, 0)))  # [J*s, J*s, out, in]
