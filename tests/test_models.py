@@ -216,9 +216,16 @@ def test_upsampled_concat_conv_equals_the_conv_of_the_concatenation() -> None:
     v = layer.init(jax.random.key(0), xs)
     assert jax.tree_util.tree_map(jnp.shape, v) == {"params": {"kernel": (1, 1, 18, 7), "bias": (7,)}}
     v = jax.tree_util.tree_map(lambda t: t + 0.1, v)  # a non-zero bias
-    cat = jnp.concatenate([xs[0]] + [layers.resize_bilinear(x, (16, 16)) for x in xs[1:]], axis=-1)
-    ref = layers.conv(7, 1, padding=0, name="c").apply(v, cat)
-    np.testing.assert_allclose(np.asarray(layer.apply(v, xs)), np.asarray(ref), rtol=1e-5, atol=1e-5)
+    def reference(v: dict, xs: list) -> jax.Array:
+        cat = jnp.concatenate([xs[0]] + [layers.resize_bilinear(x, (16, 16)) for x in xs[1:]], axis=-1)
+        return layers.conv(7, 1, padding=0, name="c").apply(v, cat)
+
+    np.testing.assert_allclose(np.asarray(layer.apply(v, xs)), np.asarray(reference(v, xs)), rtol=1e-5, atol=1e-5)
+    # Its written-out gradient against autodiff of the concatenation form.
+    probe = jnp.asarray(rng.normal(size=(2, 16, 16, 7)), jnp.float32)
+    got = jax.grad(lambda v, xs: jnp.sum(layer.apply(v, xs) * probe), argnums=(0, 1))(v, xs)
+    ref = jax.grad(lambda v, xs: jnp.sum(reference(v, xs) * probe), argnums=(0, 1))(v, xs)
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4), got, ref)
 
 
 def test_the_four_heads_run_as_one_conv_with_the_parameters_and_init_of_four() -> None:
