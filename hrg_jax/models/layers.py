@@ -67,7 +67,10 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
     form = conv_form(shape, stride, x.dtype)
     if form in ("xla", "xla32"):
         xc = x.astype(jnp.float32) if form == "xla32" else x
-        return xla_conv(xc, kernel.astype(xc.dtype), stride, padding).astype(x.dtype)
+        n, h, wd = x.shape[:3]
+        macs = n * ((h + sum(padding[0]) - kh) // stride + 1) * ((wd + sum(padding[1]) - kw) // stride + 1) * kh * kw * cin * cout
+        run = xla_conv if macs >= MIN_PRODUCT_GRAD_MACS else _lax_conv
+        return run(xc, kernel.astype(xc.dtype), stride, padding).astype(x.dtype)
     w = kernel if kernel.ndim == 2 else pack_kernel(kernel, stride, x.dtype)
     (pt, pb), (pl, pr) = padding
     if pt or pb or pl or pr:
@@ -79,6 +82,11 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
     patches = x if form == "dot" else im2col(x, kh, kw, stride)
     return jnp.dot(patches.reshape(-1, kh * kw * cin), w.reshape(kh * kw * cin, cout)).reshape(n, ho, wo, cout)
 
+
+# Convolutions with fewer multiply-adds per call keep XLA's own gradient: on test-sized
+# networks the written-out one is no faster (hrgnet_tiny at 96 px, batch 8: 156 vs 171 img/s)
+# and its slices double the train step's compile time (16 vs 9 s).
+MIN_PRODUCT_GRAD_MACS = 16_000_000
 
 # im2col's patches cost about this many times their bytes against the shifted output
 # gradient's: XLA copies each tap's slice, then concatenates the copies, where the shifted
