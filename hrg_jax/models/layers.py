@@ -69,7 +69,9 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
         xc = x.astype(jnp.float32) if form == "xla32" else x
         n, h, wd = x.shape[:3]
         macs = n * ((h + sum(padding[0]) - kh) // stride + 1) * ((wd + sum(padding[1]) - kw) // stride + 1) * kh * kw * cin * cout
-        run = xla_conv if macs >= MIN_PRODUCT_GRAD_MACS else _lax_conv
+        # jax.export's symbolic batch cannot be compared; the forward is the same either way.
+        symbolic = not all(isinstance(d, int) for d in (n, h, wd))
+        run = xla_conv if symbolic or macs >= MIN_PRODUCT_GRAD_MACS else _lax_conv
         return run(xc, kernel.astype(xc.dtype), stride, padding).astype(x.dtype)
     w = kernel if kernel.ndim == 2 else pack_kernel(kernel, stride, x.dtype)
     (pt, pb), (pl, pr) = padding
