@@ -107,8 +107,9 @@ def xla_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
 
     XLA:CPU's own kernel gradient is a convolution whose window is the whole image, on
     activations first transposed to channels-major: 5 GFLOP/s and 40-60% of a training
-    step (docs/PERFORMANCE.md). Here it is im2col(x)^T @ g, a plain matrix product; the
-    input gradient stays XLA's (the transpose of the forward convolution).
+    step (docs/PERFORMANCE.md). Here it is a per-image matrix product (`batched_gram`) of
+    the input's patches, or of its padded self with the shifted output gradient; the input
+    gradient is `_conv_input_grad`.
     """
     return _lax_conv(x, w, stride, padding)
 
@@ -139,6 +140,9 @@ def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Ar
     patches = im2col(xp, kh, kw, stride)[:, :ho, :wo]
     dw = batched_gram(patches.reshape(n, ho * wo, -1), g.reshape(n, ho * wo, cout))
     return dx, dw.reshape(kh, kw, cin, cout).astype(w.dtype)
+
+
+xla_conv.defvjp(_xla_conv_fwd, _xla_conv_bwd)
 
 
 def _conv_input_grad(g: Array, w: Array, x: Array, stride: int, padding: Padding) -> Array:
@@ -172,9 +176,6 @@ def batched_gram(a: Array, b: Array, max_bytes: int = 64 << 20) -> Array:
     if k >= o:
         return jnp.einsum("cmo,cmk->cok", b, a).sum(0).T
     return jnp.einsum("cmk,cmo->cko", a, b).sum(0)
-
-
-xla_conv.defvjp(_xla_conv_fwd, _xla_conv_bwd)
 
 
 def im2col(x: Array, kh: int, kw: int, stride: int) -> Array:
