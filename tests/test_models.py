@@ -226,6 +226,10 @@ def test_upsampled_concat_conv_equals_the_conv_of_the_concatenation() -> None:
     got = jax.grad(lambda v, xs: jnp.sum(layer.apply(v, xs) * probe), argnums=(0, 1))(v, xs)
     ref = jax.grad(lambda v, xs: jnp.sum(reference(v, xs) * probe), argnums=(0, 1))(v, xs)
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4), got, ref)
+    # The sum is its own buffer in both passes (layers.materialize): one barrier forward, one
+    # on its cotangent.
+    grad_hlo = jax.jit(jax.value_and_grad(lambda v: jnp.sum(layer.apply(v, xs) * probe))).lower(v).as_text()
+    assert grad_hlo.count("optimization_barrier") == 2
 
 
 def test_the_four_heads_run_as_one_conv_with_the_parameters_and_init_of_four() -> None:

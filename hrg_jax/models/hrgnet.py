@@ -19,6 +19,7 @@ from hrg_jax.models.layers import (
     check_input,
     conv,
     head_maps,
+    materialize,
     resize_bilinear,
     split_heads,
 )
@@ -119,7 +120,7 @@ class HRModule(nn.Module):
                         z = BatchNorm(name=f"{pre}.{k}.1", dtype=d)(z, train)
                         z = z if last else nn.relu(z)
                 y = z if y is None else y + z
-            out.append(nn.relu(y))
+            out.append(materialize(nn.relu(y)))  # read by the next module's branches and fuse layers
         return out
 
 

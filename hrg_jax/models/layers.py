@@ -293,7 +293,18 @@ class UpsampledConcatConv1x1(nn.Module):
             z = conv2d(x.astype(dtype), pack_kernel(k, 1, dtype), 1, ((0, 0), (0, 0)), k.shape)
             z = resize_bilinear(z.astype(jnp.float32), hw)
             acc = z if acc is None else acc + z
-        return (acc + bias).astype(dtype)
+        return materialize((acc + bias).astype(dtype))
+
+
+def materialize(x: Array) -> Array:
+    """x, stored once where it is computed, and in a gradient its cotangent too.
+
+    XLA:CPU fuses an elementwise sum into every consumer and recomputes it there. For a sum
+    of upsampled maps read by BatchNorm's statistics, its normalisation, the ReLU and, in the
+    backward pass, by each map's adjoint, that meant 5-10 re-reads of every term: 20% of a
+    W18-small train step (docs/PERFORMANCE.md). The barrier keeps the sum a buffer of its own.
+    """
+    return lax.optimization_barrier(x)
 
 
 def conv(
