@@ -96,6 +96,12 @@ MIN_PRODUCT_GRAD_MACS = 16_000_000
 # in three alternating pairs of runs at 2.5 than at 1).
 IM2COL_COST = 2.5
 
+# A conv on the network's input (depth, RGB, RGB-D) gets its output gradient stored before the
+# kernel gradient's product: XLA:CPU otherwise fuses the BatchNorm backward into that skinny
+# product ([k*k*cin, rows] x [rows, cout]), and at W18-small batch 32 it re-read the 100 MB
+# full-resolution maps so often that the product took 210 ms instead of 11.
+NARROW_INPUT_CHANNELS = 4
+
 
 def _lax_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
     return lax.conv_general_dilated(x, w, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
@@ -121,6 +127,8 @@ def _xla_conv_fwd(x: Array, w: Array, stride: int, padding: Padding) -> tuple[Ar
 def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Array) -> tuple[Array, Array]:
     x, w = res
     kh, kw, cin, cout = w.shape
+    if cin <= NARROW_INPUT_CHANNELS:
+        g = materialize(g)
     dx = _conv_input_grad(g, w, x, stride, padding)
     (pt, pb), (pl, pr) = padding
     xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0))) if pt or pb or pl or pr else x
