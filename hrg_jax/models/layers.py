@@ -246,6 +246,14 @@ def _shift_conv_bwd(kh: int, kw: int, res: tuple[Array, Array], g: Array) -> tup
 shift_conv.defvjp(_shift_conv_fwd, _shift_conv_bwd)
 
 
+def conv_params(module: nn.Module, shape: tuple[int, int, int, int], bias: bool = True,
+                kernel_init: Any = torch_kernel_init) -> tuple[Array, Array | None]:
+    """Declare a conv's "kernel" (HWIO `shape`) and, if `bias`, its zero-initialised "bias" on
+    `module` (call inside its compact method): the one parameter layout every conv here shares."""
+    kernel = module.param("kernel", kernel_init, shape)
+    return kernel, module.param("bias", nn.initializers.zeros, (shape[-1],)) if bias else None
+
+
 class Conv(nn.Module):
     """A 2-D convolution with flax nn.Conv's parameters ("kernel" HWIO, "bias"), run by `conv2d`.
 
@@ -265,8 +273,7 @@ class Conv(nn.Module):
     @nn.compact
     def __call__(self, x: Array) -> Array:
         shape = (*self.kernel_size, x.shape[-1], self.features)
-        kernel = self.param("kernel", self.kernel_init, shape)
-        bias = self.param("bias", nn.initializers.zeros, (self.features,)) if self.use_bias else None
+        kernel, bias = conv_params(self, shape, self.use_bias, self.kernel_init)
         dtype = self.dtype or x.dtype
         if self.has_variable("packed", "kernel"):
             w = self.get_variable("packed", "kernel")
@@ -290,9 +297,7 @@ class UpsampledConcatConv1x1(nn.Module):
 
     @nn.compact
     def __call__(self, xs: list[Array]) -> Array:
-        shape = (1, 1, sum(x.shape[-1] for x in xs), self.features)
-        kernel = self.param("kernel", torch_kernel_init, shape)
-        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        kernel, bias = conv_params(self, (1, 1, sum(x.shape[-1] for x in xs), self.features))
         dtype = self.dtype or xs[0].dtype
         hw, start, acc = xs[0].shape[1:3], 0, None
         for x in xs:
@@ -535,8 +540,7 @@ class ConvParams(nn.Module):
 
     @nn.compact
     def __call__(self) -> tuple[Array, Array]:
-        kernel = self.param("kernel", torch_kernel_init, self.kernel_shape)
-        return kernel, self.param("bias", nn.initializers.zeros, (self.kernel_shape[-1],))
+        return conv_params(self, self.kernel_shape)
 
 
 def head_maps(x: Array, kernel: int, dtype: Dtype | None = None) -> Array:
