@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hrg_jax import models
-from hrg_jax.models import layers
+from hrg_jax.models import conv_ops, resize, layers
 
 torch = pytest.importorskip("torch")
 F = torch.nn.functional
@@ -125,7 +125,7 @@ def test_batchnorm_matches_torch_in_training_and_evaluation() -> None:
 def test_bilinear_resize_matches_torch_align_corners_false(src: tuple, dst: tuple) -> None:
     x = np.random.default_rng(2).normal(size=(2, *src, 3)).astype(np.float32)
     ref = nhwc(F.interpolate(nchw(x), size=dst, mode="bilinear", align_corners=False))
-    np.testing.assert_allclose(np.asarray(layers.resize_bilinear(jnp.asarray(x), dst)), ref, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(resize.resize_bilinear(jnp.asarray(x), dst)), ref, atol=1e-5)
 
 
 @pytest.mark.parametrize("k, s, p, op, n", [(3, 2, 1, 1, 5), (5, 2, 2, 1, 6), (9, 3, 3, 1, 4), (4, 2, 1, 0, 5),
@@ -183,8 +183,8 @@ def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: in
     x = jnp.asarray(rng.normal(size=(3, 11, 12, cin)), jnp.float32)
     w = jnp.asarray(rng.normal(size=(k, k, cin, cout)), jnp.float32)
     pad = ((p, p), (p, p))
-    y, vjp = jax.vjp(lambda x, w: layers.xla_conv(x, w, s, pad), x, w)
-    y0, vjp0 = jax.vjp(lambda x, w: layers._lax_conv(x, w, s, pad), x, w)
+    y, vjp = jax.vjp(lambda x, w: conv_ops.xla_conv(x, w, s, pad), x, w)
+    y0, vjp0 = jax.vjp(lambda x, w: conv_ops.lax_conv(x, w, s, pad), x, w)
     g = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
     np.testing.assert_array_equal(np.asarray(y), np.asarray(y0))
     for got, ref in zip(vjp(g), vjp0(g)):
@@ -195,7 +195,7 @@ def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: in
 def test_batched_gram_is_the_product_over_all_rows(n: int, k: int, o: int, max_bytes: int) -> None:
     rng = np.random.default_rng(8)
     a, b = rng.normal(size=(n, 13, k)).astype(np.float32), rng.normal(size=(n, 13, o)).astype(np.float32)
-    got = layers.batched_gram(jnp.asarray(a), jnp.asarray(b), max_bytes)
+    got = conv_ops.batched_gram(jnp.asarray(a), jnp.asarray(b), max_bytes)
     np.testing.assert_allclose(np.asarray(got), a.reshape(-1, k).T @ b.reshape(-1, o), rtol=1e-5, atol=1e-4)
 
 
@@ -204,7 +204,7 @@ def test_upsampling_gradient_equals_the_dense_resize_gradient(src: tuple, dst: t
     rng = np.random.default_rng(11)
     x = jnp.asarray(rng.normal(size=(2, *src, 3)), jnp.float32)
     g = jnp.asarray(rng.normal(size=(2, *dst, 3)), jnp.float32)
-    _, vjp = jax.vjp(lambda x: layers.resize_bilinear(x, dst), x)
+    _, vjp = jax.vjp(lambda x: resize.resize_bilinear(x, dst), x)
     _, vjp_dense = jax.vjp(lambda x: jax.image.resize(x, (2, *dst, 3), "bilinear", antialias=False), x)
     np.testing.assert_allclose(np.asarray(vjp(g)[0]), np.asarray(vjp_dense(g)[0]), rtol=1e-5, atol=1e-5)
 
@@ -217,7 +217,7 @@ def test_upsampled_concat_conv_equals_the_conv_of_the_concatenation() -> None:
     assert jax.tree_util.tree_map(jnp.shape, v) == {"params": {"kernel": (1, 1, 18, 7), "bias": (7,)}}
     v = jax.tree_util.tree_map(lambda t: t + 0.1, v)  # a non-zero bias
     def reference(v: dict, xs: list) -> jax.Array:
-        cat = jnp.concatenate([xs[0]] + [layers.resize_bilinear(x, (16, 16)) for x in xs[1:]], axis=-1)
+        cat = jnp.concatenate([xs[0]] + [resize.resize_bilinear(x, (16, 16)) for x in xs[1:]], axis=-1)
         return layers.conv(7, 1, padding=0, name="c").apply(v, cat)
 
     np.testing.assert_allclose(np.asarray(layer.apply(v, xs)), np.asarray(reference(v, xs)), rtol=1e-5, atol=1e-5)

@@ -1,4 +1,4 @@
-"""The bfloat16 inference/training path: convolutions lowered to dots (hrg_jax/models/layers.py),
+"""The bfloat16 inference/training path: convolutions lowered to dots (hrg_jax/models/conv_ops.py),
 packed kernels, the oneDNN flags, and accuracy against float32 (docs/PERFORMANCE.md)."""
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 
 from hrg_jax import models, runtime
 from hrg_jax.evaluate import main as evaluate_main
-from hrg_jax.models import layers
+from hrg_jax.models import conv_ops, layers
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,10 +50,10 @@ def test_dot_forms_equal_xla_convolution_and_its_gradient(form: str, kernel: int
     def dots(x: jax.Array, k: jax.Array) -> jax.Array:
         xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
         if form == "shift":
-            return layers.shift_conv(xp, k.transpose(2, 0, 1, 3).reshape(cin, -1), kernel, kernel)
+            return conv_ops.shift_conv(xp, k.transpose(2, 0, 1, 3).reshape(cin, -1), kernel, kernel)
         n, h, wd, _ = xp.shape
         ho, wo = (h - kernel) // stride + 1, (wd - kernel) // stride + 1
-        patches = xp if form == "dot" else layers.im2col(xp, kernel, kernel, stride)
+        patches = xp if form == "dot" else conv_ops.im2col(xp, kernel, kernel, stride)
         return jnp.dot(patches.reshape(n * ho * wo, -1), k.reshape(-1, 8)).reshape(n, ho, wo, -1)
 
     ref, ref_vjp = jax.vjp(lambda x, k: xla_conv(x, k, stride, pad), x, k)
@@ -66,13 +66,13 @@ def test_dot_forms_equal_xla_convolution_and_its_gradient(form: str, kernel: int
 
 def test_conv_form_by_dtype_and_width() -> None:
     """float32 keeps XLA's convolution; bfloat16 uses dots only when both widths are large."""
-    assert layers.conv_form((3, 3, 64, 64), 1, jnp.float32) == "xla"
-    assert layers.conv_form((3, 3, 64, 64), 1, jnp.bfloat16) == "shift"
-    assert layers.conv_form((3, 3, 64, 64), 2, jnp.bfloat16) == "im2col"
-    assert layers.conv_form((1, 1, 64, 64), 1, jnp.bfloat16) == "dot"
-    assert layers.conv_form((3, 3, 16, 64), 1, jnp.bfloat16) == "xla32"
-    assert layers.conv_form((1, 1, 64, 1), 1, jnp.bfloat16) == "xla32"
-    packed = layers.pack_kernel(jnp.arange(3 * 3 * 64 * 32, dtype=jnp.float32).reshape(3, 3, 64, 32), 1, jnp.bfloat16)
+    assert conv_ops.conv_form((3, 3, 64, 64), 1, jnp.float32) == "xla"
+    assert conv_ops.conv_form((3, 3, 64, 64), 1, jnp.bfloat16) == "shift"
+    assert conv_ops.conv_form((3, 3, 64, 64), 2, jnp.bfloat16) == "im2col"
+    assert conv_ops.conv_form((1, 1, 64, 64), 1, jnp.bfloat16) == "dot"
+    assert conv_ops.conv_form((3, 3, 16, 64), 1, jnp.bfloat16) == "xla32"
+    assert conv_ops.conv_form((1, 1, 64, 1), 1, jnp.bfloat16) == "xla32"
+    packed = conv_ops.pack_kernel(jnp.arange(3 * 3 * 64 * 32, dtype=jnp.float32).reshape(3, 3, 64, 32), 1, jnp.bfloat16)
     assert packed.shape == (64, 9 * 32) and packed.dtype == jnp.bfloat16
 
 
