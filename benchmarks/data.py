@@ -80,8 +80,12 @@ def main() -> None:
     ap.add_argument("--max-workers", type=int, default=2)
     ap.add_argument("--no-step", action="store_true")
     a = ap.parse_args()
-    train, _ = build_dataset(a.dataset, a.data_dir, input_mode=a.input, output_size=a.size,
-                             cache_dir=a.cache_dir, synthetic_num=a.num)
+    data_dir = a.data_dir
+    if a.dataset == "synthetic" and data_dir is None:
+        from hrg_jax.data import synthetic  # MuJoCo: only for the built-in data
+
+        data_dir = synthetic.ensure(a.cache_dir, a.num, 0, synthetic.RenderConfig(size=a.size))
+    train, _ = build_dataset(a.dataset, data_dir, input_mode=a.input, output_size=a.size)
     print(f"dataset {a.dataset}: {len(train)} training samples, input {a.input}, {a.size}x{a.size}, "
           f"batch {a.batch}, augmentation on")
     for w in range(a.max_workers + 1):

@@ -3,7 +3,7 @@
     python benchmarks/sim.py [--envs 1 16 64] [--devices 2] [--resolution 64] [--checkpoint DIR]
 
 A CPU-sized HRG-Net (hrgnet_tiny, random weights unless --checkpoint) runs in the loop; the
-scenes (hrg_jax.scenes, --seed) and the episode are the same for both paths. Compile time is
+scenes (hrg_jax.world.scenes, --seed) and the episode are the same for both paths. Compile time is
 reported apart from run time. Bar (issue 6 §8): MJX >= 5 grasps/s at 64 envs.
 """
 from __future__ import annotations

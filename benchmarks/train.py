@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 
 from hrg_jax import models  # noqa: E402
 from hrg_jax.config import TrainConfig  # noqa: E402
-from hrg_jax.train import TRAIN_KEYS, Placement, _state_to_tree, _tree_to_state, init_state, make_optimizer, \
+from hrg_jax.train import TRAIN_KEYS, Placement, state_to_tree, tree_to_state, init_state, make_optimizer, \
     make_train_step  # noqa: E402
 
 
@@ -28,9 +28,9 @@ def images_per_s(cfg: TrainConfig, devices: int, steps: int) -> tuple[float, flo
     placement = Placement.create(devices)
     module = models.get(cfg.model, input_channels=1, **cfg.model_kwargs())
     tx = make_optimizer(cfg)
-    tree = jax.jit(lambda k: _state_to_tree(init_state(module, tx, k, 1, cfg.image_size)),
+    tree = jax.jit(lambda k: state_to_tree(init_state(module, tx, k, 1, cfg.image_size)),
                    out_shardings=placement.replicated)(jax.random.key(0))
-    state = _tree_to_state(tree)
+    state = tree_to_state(tree)
     step = jax.jit(make_train_step(module, tx, cfg.loss), donate_argnums=0,
                    in_shardings=(placement.replicated, placement.batch),
                    out_shardings=(placement.replicated, placement.replicated))

@@ -21,7 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hrg_jax import models
 from hrg_jax.config import TrainConfig
+from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
+from hrg_jax.train import train
 
 
 @dataclass(frozen=True)
@@ -114,9 +117,6 @@ def _slug(label: str) -> str:
 
 def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, Any]]:
     """Train and evaluate every run not finished yet; returns one result row per run."""
-    from hrg_jax.evaluate import build_parser, run as evaluate_run
-    from hrg_jax.train import train
-
     out.mkdir(parents=True, exist_ok=True)
     (out / "grid.json").write_text(json.dumps(dataclasses.asdict(spec), indent=1) + "\n")
     rows = []
@@ -130,7 +130,7 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
             res = train(cfg, quiet=quiet)
             if res.interrupted:
                 raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
-            args = build_parser().parse_args([str(workdir), "--split", "val", "--top-n", str(cfg.top_n),
+            args = evaluate_parser().parse_args([str(workdir), "--split", "val", "--top-n", str(cfg.top_n),
                                               "--batch-size", str(cfg.batch_size)])
             evaluate_run(args)
         elif not quiet:
@@ -139,7 +139,7 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
         for name, (kind, folder) in spec.real.items():
             real_out = workdir / f"real_{name}"
             if not (real_out / "results.json").is_file():
-                evaluate_run(build_parser().parse_args([str(workdir), "--dataset", kind, "--data-dir", folder,
+                evaluate_run(evaluate_parser().parse_args([str(workdir), "--dataset", kind, "--data-dir", folder,
                                                         "--split", "all", "--top-n", str(cfg.top_n),
                                                         "--batch-size", str(cfg.batch_size), "--out", str(real_out)]))
             real[f"real_{name}"] = json.loads((real_out / "results.json").read_text())["accuracy"]
@@ -154,8 +154,6 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
 
 
 def _params(cfg: TrainConfig) -> int:
-    from hrg_jax import models
-
     return models.param_count(cfg.model, input_channels=models.INPUT_CHANNELS[cfg.input], **cfg.model_kwargs())
 
 

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hrg_jax.world.config import kinds_from_spec
+
 # Presets change defaults; flags given on the command line still win.
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's implementation details (§III): AdamW 1e-4, wd 5e-2, 224 px, batch 32, 50 epochs.
@@ -70,7 +72,7 @@ class TrainConfig:
     synthetic_tilt_max: float = 60.0  # camera tilt off the vertical, uniform in [0, max] degrees
     synthetic_depth: str = "noisy"  # noisy (the sensor model, docs/DATA.md) | perfect
     # Object kinds: all (primitives + irregular) | primitives | irregular | meshes (only those of
-    # --synthetic-meshes) | a comma list of kinds (hrg_jax.scenes.KINDS, "mesh", "mesh:NAME").
+    # --synthetic-meshes) | a comma list of kinds (hrg_jax.world.config.KINDS, "mesh", "mesh:NAME").
     synthetic_kinds: str = "all"
     synthetic_meshes: str | None = None  # a folder of OBJ/STL/PLY meshes (e.g. YCB, EGAD) to add
     num_workers: int = 2
@@ -101,9 +103,7 @@ class TrainConfig:
         if not 0 < self.synthetic_height_min < self.synthetic_height_max:
             raise ValueError("--synthetic-height-min/max: need 0 < min < max (metres above the table)")
         if self.dataset == "synthetic":
-            from hrg_jax.pipeline import scene_kinds
-
-            scene_kinds(self.synthetic_kinds, self.synthetic_meshes)  # raises naming a bad kind
+            kinds_from_spec(self.synthetic_kinds, self.synthetic_meshes)  # raises naming a bad kind
         if not 0 <= self.synthetic_tilt_max < 80:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.crop_size < 0:

@@ -23,6 +23,8 @@ from hrg_jax.config import TrainConfig, load_config
 from hrg_jax.data.preprocess import matched_crop_size, protocol_crop_size
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
+from hrg_jax.pipeline import make_split_loader
+from hrg_jax.runtime import enable_onednn
 from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
 
 
@@ -109,8 +111,6 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Evaluate one model directory (or average fold workdirs) and write results.json."""
-    from hrg_jax.pipeline import make_split_loader
-
     if args.folds:
         return run_folds(args)
     spec, module, variables, cfg = load_model(args.path, args.checkpoint)
@@ -234,7 +234,5 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not args.path and not args.folds:
         build_parser().error("give a model directory or --folds")
     if args.precision == "bfloat16":
-        from hrg_jax.runtime import enable_onednn
-
         enable_onednn()  # before the first jax computation
     return run(args)

@@ -5,7 +5,8 @@ import logging
 from pathlib import Path
 
 from hrg_jax.config import TrainConfig
-from hrg_jax.data import Loader, build_dataset
+from hrg_jax.data import Loader, build_dataset, synthetic
+from hrg_jax.world.config import SceneConfig, kinds_from_spec
 
 log = logging.getLogger("hrg_jax.pipeline")
 
@@ -16,38 +17,15 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
     `--data-dir` with synthetic data: a generated set (it holds synthetic.json) or a cache root
     shared by several runs; without it the cache is `WORKDIR/data`.
     """
-    from hrg_jax import scenes
-    from hrg_jax.data import synthetic
-
     if cfg.data_dir and (Path(cfg.data_dir) / "synthetic.json").is_file():
         return Path(cfg.data_dir)
     root = Path(cfg.data_dir) if cfg.data_dir else workdir / "data"
-    kinds = scene_kinds(cfg.synthetic_kinds, cfg.synthetic_meshes)
+    kinds = kinds_from_spec(cfg.synthetic_kinds, cfg.synthetic_meshes)
     render = synthetic.RenderConfig(size=cfg.synthetic_size, rgb=cfg.synthetic_rgb,
                                     height=(cfg.synthetic_height_min, cfg.synthetic_height_max),
                                     tilt_deg=(0.0, cfg.synthetic_tilt_max))
-    sc = scenes.SceneConfig(max_objects=cfg.synthetic_objects, kinds=kinds, mesh_dir=cfg.synthetic_meshes)
+    sc = SceneConfig(max_objects=cfg.synthetic_objects, kinds=kinds, mesh_dir=cfg.synthetic_meshes)
     return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
-
-
-def scene_kinds(spec: str, mesh_dir: str | None = None) -> tuple[str, ...]:
-    """The scene generator's kinds for ``--synthetic-kinds`` (all | primitives | irregular |
-    meshes | a comma list); ``mesh_dir`` adds its meshes to the named sets."""
-    from hrg_jax import scenes
-
-    named = {"all": scenes.KINDS, "primitives": scenes.PRIMITIVE_KINDS, "irregular": scenes.IRREGULAR_KINDS,
-             "meshes": ()}
-    kinds = named[spec] if spec in named else tuple(k.strip() for k in spec.split(",") if k.strip())
-    if mesh_dir and scenes.MESH_KIND not in kinds and spec in named:
-        kinds = kinds + (scenes.MESH_KIND,)
-    bad = [k for k in kinds if k not in scenes.KINDS and k != scenes.MESH_KIND
-           and not k.startswith(scenes.MESH_KIND + ":")]
-    if bad or not kinds:
-        raise ValueError(f"--synthetic-kinds {spec!r}: {bad or 'no kinds'}; expected all, primitives, "
-                         f"irregular, meshes (with --synthetic-meshes) or a comma list of {scenes.KINDS}")
-    if any(k.startswith(scenes.MESH_KIND) for k in kinds) and not mesh_dir:
-        raise ValueError(f"--synthetic-kinds {spec!r} draws user meshes: give --synthetic-meshes DIR")
-    return kinds
 
 
 def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:

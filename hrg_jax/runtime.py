@@ -1,9 +1,10 @@
-"""XLA:CPU settings for the bfloat16 path (docs/PERFORMANCE.md).
+"""XLA:CPU settings made before jax starts: virtual CPU devices and the compile cache for the
+simulator's CLIs, and the oneDNN flags of the bfloat16 path (docs/PERFORMANCE.md).
 
 `--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT`
 hands XLA's dots to oneDNN, which runs bfloat16 dots on the CPU's matrix unit (AMX) where it
 has one; the bfloat16 models lower every convolution to such a dot
-(hrg_jax/models/layers.py). Without the flags a bfloat16 dot runs on XLA's float32 dot
+(hrg_jax/models/conv_ops.py). Without the flags a bfloat16 dot runs on XLA's float32 dot
 emitter, several times slower.
 
 They are not on by default: XLA's persistent compilation cache cannot store a program that
@@ -17,6 +18,8 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
+from pathlib import Path
 
 ONEDNN_FLAGS = ("--xla_cpu_use_onednn=true", "--xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT")
 
@@ -42,3 +45,15 @@ def enable_onednn() -> bool:
         return False
     os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), *ONEDNN_FLAGS]))
     return True
+
+
+def setup_cpu_jax(devices: int) -> None:
+    """Persistent compile cache and ``devices`` virtual CPU devices (0: XLA's default), set in
+    the environment before jax is imported (they have no effect once it is)."""
+    cache = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR", Path(__file__).resolve().parents[1] / ".cache" / "jax"))
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for --render
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    if devices > 0 and "jax" not in sys.modules:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                                   + f" --xla_force_host_platform_device_count={devices}").strip()

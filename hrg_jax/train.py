@@ -32,11 +32,12 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from hrg_jax import distributed, models
 from hrg_jax.checkpoint import RunCheckpoints
-from hrg_jax.config import TrainConfig
+from hrg_jax.config import TrainConfig, parse_args
 from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.grasp import decode_batch
 from hrg_jax.metrics import grasp_correct
+from hrg_jax.pipeline import make_loaders, training_pixel_scale
 
 log = logging.getLogger("hrg_jax.train")
 
@@ -179,12 +180,14 @@ def _any_process(flag: bool) -> bool:
     return bool(np.max(multihost_utils.process_allgather(np.int32(flag))))
 
 
-def _state_to_tree(state: TrainState) -> dict[str, Any]:
+def state_to_tree(state: TrainState) -> dict[str, Any]:
+    """The state as the plain dict orbax saves (step, params, batch_stats, opt_state)."""
     return {"step": state.step, "params": state.params, "batch_stats": state.batch_stats,
             "opt_state": state.opt_state}
 
 
-def _tree_to_state(tree: Mapping[str, Any]) -> TrainState:
+def tree_to_state(tree: Mapping[str, Any]) -> TrainState:
+    """Inverse of ``state_to_tree``."""
     return TrainState(tree["step"], tree["params"], tree["batch_stats"], tree["opt_state"])
 
 
@@ -322,8 +325,6 @@ class RunResult:
 
 def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bool = False) -> RunResult:
     """Train (or resume) the run of `cfg` in `cfg.workdir`; returns the final step and metrics."""
-    from hrg_jax.pipeline import make_loaders
-
     cfg.validate()
     main = distributed.is_main()  # process 0 writes metrics.csv, TensorBoard and config.json
     quiet = quiet or not main
@@ -347,7 +348,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
 
     # One seed, named keys (STYLE §5): the init key; the data streams are seeded in the loaders.
     init_key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
-    init_fn = lambda k: _state_to_tree(init_state(module, tx, k, channels, cfg.image_size))
+    init_fn = lambda k: state_to_tree(init_state(module, tx, k, channels, cfg.image_size))
     # restore straight into replicated (every process's) arrays: no host-local detour
     abstract = jax.tree_util.tree_map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=placement.replicated),
                                       jax.eval_shape(init_fn, init_key))
@@ -366,7 +367,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
         train_loader.restore(meta["data"])
         if not quiet:
             print(f"[train] resuming {workdir} at step {meta['step']} (epoch {meta['data']['epoch']})", flush=True)
-    state = _tree_to_state(tree)
+    state = tree_to_state(tree)
 
     step_fn = jax.jit(make_train_step(module, tx, cfg.loss), donate_argnums=0,
                       in_shardings=(placement.replicated, placement.batch),
@@ -382,7 +383,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     def save(val_accuracy: float | None = None) -> None:
         m = {"step": step, "data": train_loader.state(), "history": history, "val": val,
              "config": json.loads(cfg.to_json())}
-        ckpts.save(step, _state_to_tree(state), _json_safe(m), val_accuracy=val_accuracy)
+        ckpts.save(step, state_to_tree(state), _json_safe(m), val_accuracy=val_accuracy)
 
     try:
         with _Interrupt() as interrupt:
@@ -445,8 +446,6 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                     save(val_acc)
         ckpts.wait()
         if not interrupted:  # every process: orbax writes the exported variables cooperatively
-            from hrg_jax.pipeline import training_pixel_scale
-
             scale = training_pixel_scale(train_loader) if isinstance(train_loader, Loader) else None
             _export(workdir, cfg, state, step, scale)
     finally:
@@ -515,8 +514,6 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per
 
 def main(argv: list[str] | None = None) -> RunResult:
     """CLI entry point (train.py and the hrg-train console script): config, runtime, train."""
-    from hrg_jax.config import parse_args
-
     cfg = parse_args(argv)
     distributed.initialize()  # several processes: docs/DISTRIBUTED.md (no-op otherwise)
     return train(cfg)

@@ -11,7 +11,7 @@ devices), tasks (paper §IV: clearing rounds, objects moved by a hand or a conve
 Limits, stated plainly:
 - Every env of a batch holds cfg.num_objects objects of the slots' kinds (one mjx.Model
   structure per batch: slot k the same kind in every env); sizes, poses and friction come per
-  env from hrg_jax.scenes. Mesh-based kinds (prism, wedge, and the irregular kinds but U) are
+  env from hrg_jax.world.scenes. Mesh-based kinds (prism, wedge, and the irregular kinds but U) are
   not simulated: MJX fixes mesh vertices when the model goes to the device.
 - Link inertias are approximate (published identification values, diagonal only).
 - --viewpoint entropy is a simplified active-perception rule: the descent steers toward the

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from hrg_jax import camera as hcam
+from hrg_jax.world import camera as hcam
 from hrg_jax import grasp as hgrasp
 from hrg_jax.predict import core as pcore
 from sim import controller as C
@@ -64,7 +64,7 @@ def network_input(depth: jax.Array) -> jax.Array:
 
 def pixel_to_world(row: jax.Array, col: jax.Array, z: jax.Array, cam_pos: jax.Array,
                    cam_mat: jax.Array, intr: hcam.CameraIntrinsics) -> jax.Array:
-    """World point of pixel (row, col) at z-depth z (inverse of hrg_jax.camera.project_points)."""
+    """World point of pixel (row, col) at z-depth z (inverse of hrg_jax.world.camera.project_points)."""
     x = (col + 0.5 - intr.cx) / intr.fx * z
     y = -(row + 0.5 - intr.cy) / intr.fy * z
     return cam_pos + cam_mat @ jnp.stack([x, y, -z])

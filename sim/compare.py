@@ -19,6 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from hrg_jax.runtime import setup_cpu_jax
+from sim import sweep
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The comparison grid."""
@@ -75,10 +78,8 @@ def paired_difference(a: np.ndarray, b: np.ndarray, z: float = 1.96) -> tuple[fl
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     """Run every cell not finished yet (each writes OUT/cells/NAME/summary.json); then the report."""
-    from sim import sweep
-
-    sweep._setup_jax(args.devices)
-    from hrg_jax import distributed
+    setup_cpu_jax(args.devices)
+    from hrg_jax import distributed  # jax is imported after the XLA flags are set
 
     distributed.initialize()  # no-op unless started as several processes
     rows = []

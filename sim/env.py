@@ -12,10 +12,12 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from sim import controller, robot
+from hrg_jax.world import grasps, scenes
+from hrg_jax.world.config import SceneConfig
+from sim import controller, robot, tasks
 
 
-# Object kinds the simulator builds: those of hrg_jax.scenes made of primitive parts (the
+# Object kinds the simulator builds: those of the scene world (hrg_jax.world) made of primitive parts (the
 # irregular "U" channel is three boxes). The generator's "prism", "wedge" and the other
 # irregular kinds (blob, rock, rock_cluster, extrusion, mug, bowl, pan) and user meshes are
 # convex meshes, whose vertices MJX fixes when the model is put on the device, so one batched
@@ -63,7 +65,7 @@ class SimConfig:
     pregrasp_offset: float = 0.05  # m above the grasp height at the last viewpoint
     lift_height: float = 0.15
     success_height: float = 0.08  # object >= 8 cm above its start after the hold
-    # scene ranges handed to hrg_jax.scenes (sized so every object fits the 8 cm opening)
+    # scene ranges handed to hrg_jax.world.scenes (sized so every object fits the 8 cm opening)
     half_xy: tuple[float, float] = (0.015, 0.025)  # box horizontal half extents (m)
     half_z: tuple[float, float] = (0.02, 0.035)
     radius: tuple[float, float] = (0.015, 0.03)  # spheres and capsules
@@ -99,11 +101,9 @@ class SimConfig:
         """Object kind of slot k (the same in every env)."""
         return self.kinds[k % len(self.kinds)]
 
-    def scene_config(self) -> Any:
-        """The hrg_jax.scenes ranges of this config."""
-        from hrg_jax import scenes
-
-        return scenes.SceneConfig(
+    def scene_config(self) -> SceneConfig:
+        """The scene world's ranges of this config."""
+        return SceneConfig(
             min_objects=self.num_objects, max_objects=self.num_objects, kinds=self.kinds,
             workspace_half=self.workspace_half, half_size=self.half_xy, half_height=self.half_z,
             radius=self.radius, capsule_half_length=self.capsule_half_length,
@@ -174,18 +174,16 @@ def _fmt(values: Any) -> str:
 
 
 def objects_xml(cfg: SimConfig, objects: tuple | None = None) -> str:
-    """Free bodies obj0..objK-1; geoms obj{k}_g{j} are the parts of hrg_jax.scenes objects.
+    """Free bodies obj0..objK-1; geoms obj{k}_g{j} are the parts of the scene world's objects.
 
     objects=None writes placeholders of each slot's kind (the template whose rows every env
     overwrites); otherwise the given scenes.ObjectSpec per slot.
     """
-    from hrg_jax import scenes
-
     sc = cfg.scene_config()
     bodies = []
     for k in range(cfg.num_objects):
         if objects is None:
-            _, parts, _ = scenes._make_object(cfg.slot_kind(k), np.random.default_rng(k), sc)
+            _, parts, _ = scenes.make_object(cfg.slot_kind(k), np.random.default_rng(k), sc)
             friction, xy = 1.0, (0.3 * k, 0.5)
         else:
             parts, friction, xy = objects[k].parts, objects[k].friction, objects[k].pos[:2]
@@ -280,9 +278,7 @@ def success(state: State, qadr: np.ndarray, cfg: SimConfig) -> jax.Array:
 def oracle_grasp(obj: Any, cfg: Any) -> np.ndarray:
     """(x, y, z, yaw, opening) in the object frame: of the generator's collision-free antipodal
     grasps of this object alone, the widest jaw nearest its footprint centre; NaN if none."""
-    from hrg_jax import scenes
-
-    g = scenes.grasp_candidates(scenes.Scene((obj,), cfg))
+    g = grasps.grasp_candidates(scenes.Scene((obj,), cfg))
     if len(g) == 0:
         return np.full(5, np.nan)
     c, s = np.cos(obj.yaw), np.sin(obj.yaw)
@@ -322,8 +318,6 @@ def env_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0) -> list
 
 def _place(rng: np.random.Generator, sc: Any, others: list, tries: int = 60) -> Any:
     """One object of sc's kind from the generator, clear of `others`, or None."""
-    from hrg_jax import scenes
-
     for _ in range(tries):
         for obj in scenes.sample_scene(rng, sc).objects:
             if scenes.is_clear(obj.pos[:2], obj.radius, others, sc.min_gap):
@@ -335,8 +329,6 @@ def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0,
                        drift: float = 0.0) -> Params:
     """Params of envs start..start+num_envs-1: each env's scene compiled by MuJoCo, its object rows
     read back; object motion (--move D m, --drift V m/s) drawn per env by sim.tasks.draw_motion."""
-    from sim import tasks
-
     scenes_ = env_scenes(seed, num_envs, cfg, start)
     template_idx = object_index(build_model(cfg), cfg)
     rows: dict[str, list] = {f: [] for f in RANDOMISED_FIELDS}

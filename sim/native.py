@@ -19,7 +19,7 @@ from sim import controller as C
 from sim import env as E
 from sim import robot
 from sim import tasks as T
-from sim.rollout import Perception, outcome
+from sim.rollout import Perception, clear_step, outcome, round_outcome
 
 SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -247,8 +247,6 @@ def _attempt(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np
 def _round(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np.ndarray, perception: Perception,
            net: Any, intr: Any, open_loop: bool, on_step: Any) -> dict[str, np.ndarray]:
     """A clearing round of every env (sim.rollout.make_episode, task "clear"), attempt after attempt."""
-    from sim.rollout import clear_step, round_outcome
-
     n, k = len(batch.models), len(batch.qadr)
     r = jax.vmap(lambda _: T.new_round(k))(jnp.arange(n))
     tcp0 = robot.fk(jnp.asarray(q_start, jnp.float32))[0]

@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hrg_jax.runtime import setup_cpu_jax
+
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95% Wilson score interval of a success rate."""
@@ -71,17 +73,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def _setup_jax(devices: int) -> None:
-    """Persistent compile cache and virtual CPU devices, before jax is imported."""
-    cache = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR", Path(__file__).resolve().parents[1] / ".cache" / "jax"))
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
-    os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for --render
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-    if devices > 0 and "jax" not in sys.modules:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                                   + f" --xla_force_host_platform_device_count={devices}").strip()
-
-
 def parse_kinds(text: str) -> tuple[str, ...]:
     """--kinds "box, sphere" -> ("box", "sphere")."""
     return tuple(k.strip() for k in text.split(",") if k.strip())
@@ -94,8 +85,8 @@ def program_cache_dir() -> Path:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one sweep; returns the summary (and writes summary.json, outcomes.csv)."""
-    _setup_jax(args.devices)
-    from hrg_jax import distributed
+    setup_cpu_jax(args.devices)
+    from hrg_jax import distributed  # jax is imported after the XLA flags are set
 
     distributed.initialize()  # no-op unless started as several processes
     import jax

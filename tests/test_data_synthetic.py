@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from hrg_jax import camera, scenes  # noqa: E402
+from hrg_jax.world import config as wconfig  # noqa: E402
 from hrg_jax.data import synthetic  # noqa: E402
 from hrg_jax.data.jacquard import JacquardSource  # noqa: E402
 
@@ -15,7 +15,7 @@ RC = synthetic.RenderConfig(size=64, rgb="raycast")
 
 def test_labels_are_geometrically_valid():
     n_rects, tips_off, near_far = 0, [], []
-    primitives = scenes.SceneConfig(kinds=scenes.PRIMITIVE_KINDS)  # convex tops: the centre depth is the top
+    primitives = wconfig.SceneConfig(kinds=wconfig.PRIMITIVE_KINDS)  # convex tops: the centre depth is the top
     top_down = synthetic.RenderConfig(size=64, rgb="raycast", tilt_deg=(0.0, 0.0))  # no foreshortening
     for i in range(6):
         s = synthetic.render_sample(0, i, top_down, primitives)
@@ -28,7 +28,7 @@ def test_labels_are_geometrically_valid():
         assert np.all(mask[r, c] == 255), "every rectangle centre lies on an object"
         f = s["camera"]["fx"]
         opening_m = rects[:, 3] * depth[r, c] / f  # drawn on the top: the open span, <= the gripper's
-        assert np.all(opening_m <= scenes.SceneConfig().gripper_max_opening + 1e-4)
+        assert np.all(opening_m <= wconfig.SceneConfig().gripper_max_opening + 1e-4)
         assert np.all((rects[:, 2] >= -np.pi / 2) & (rects[:, 2] < np.pi / 2))
         d = np.stack([-np.sin(rects[:, 2]), np.cos(rects[:, 2])], 1) * (rects[:, 3:4] / 2 + 1.5)
         for tip in (rects[:, :2] + d, rects[:, :2] - d):
@@ -41,7 +41,7 @@ def test_labels_are_geometrically_valid():
 
 
 def test_depth_is_z_depth_of_the_scene():
-    cfg = scenes.SceneConfig(min_objects=1, max_objects=1, kinds=("box",))
+    cfg = wconfig.SceneConfig(min_objects=1, max_objects=1, kinds=("box",))
     top_down = synthetic.RenderConfig(size=64, rgb="raycast", tilt_deg=(0.0, 0.0), table_half=(0.8, 0.8))
     s = synthetic.render_sample(4, 0, top_down, cfg)
     box = s["scene"].objects[0]
@@ -87,8 +87,8 @@ def test_tilted_camera_depth_and_labels_land_on_their_objects():
         depth, mask = s["depth"].astype(np.float64), s["mask"] > 0
         rows, cols = np.nonzero(~mask)
         table = _world_points(s, rows, cols, depth[rows, cols])
-        on_table = np.abs(table[:, 2] - scenes.TABLE_TOP_Z) < 1e-3
-        on_floor = np.abs(table[:, 2] - (scenes.TABLE_TOP_Z - rc.floor_below)) < 1e-3
+        on_table = np.abs(table[:, 2] - wconfig.TABLE_TOP_Z) < 1e-3
+        on_floor = np.abs(table[:, 2] - (wconfig.TABLE_TOP_Z - rc.floor_below)) < 1e-3
         assert np.all(on_table | on_floor) and on_table.mean() > 0.5, "background pixels lie on table or floor"
         assert np.ptp(depth[~mask]) > 0.02, "a tilted camera sees the table as a depth slope"
         rects = s["rects"]

@@ -126,7 +126,7 @@ def test_camera_frame_conventions() -> None:
     np.testing.assert_allclose(np.asarray(cam["centre"][0]), [(30 - 31.5) / 400, (20 - 23.5) / 400, 0.5], atol=1e-6)
     assert abs(float(cam["yaw"][0]) + 0.4) < 1e-6
     assert abs(float(cam["opening_m"][0]) - 16 * 0.5 / 200) < 1e-6
-    from hrg_jax.camera import CameraIntrinsics
+    from hrg_jax.world.camera import CameraIntrinsics
     from hrg_jax.predict.exported import check_intrinsics
 
     mj = CameraIntrinsics(64, 48)  # MuJoCo-style cx, cy (continuous) -> pixel-index units

@@ -6,7 +6,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from hrg_jax import camera, scenes  # noqa: E402
+from hrg_jax.world import camera, config as wconfig, geometry, grasps, mjcf, scenes  # noqa: E402
 
 
 def _scene(i: int) -> scenes.Scene:
@@ -14,7 +14,7 @@ def _scene(i: int) -> scenes.Scene:
 
 
 def test_sampling_is_seeded_and_within_config():
-    cfg = scenes.SceneConfig(min_objects=2, max_objects=4)
+    cfg = wconfig.SceneConfig(min_objects=2, max_objects=4)
     a = scenes.sample_scene(np.random.default_rng(5), cfg)
     b = scenes.sample_scene(np.random.default_rng(5), cfg)
     assert a == b or repr(a) == repr(b)
@@ -25,7 +25,7 @@ def test_sampling_is_seeded_and_within_config():
 def test_mjcf_uses_only_mjx_collidable_geoms_with_materials():
     for i in range(12):
         sc = _scene(i)
-        m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
+        m = mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(sc))
         allowed = {mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_SPHERE,
                    mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_MESH}
         assert set(int(t) for t in m.geom_type) <= {int(t) for t in allowed}
@@ -41,7 +41,7 @@ def test_objects_rest_on_table_without_overlap_and_stay_put():
     for i in range(15):
         sc = _scene(i)
         kinds |= {o.kind for o in sc.objects}
-        m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
+        m = mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(sc))
         d = mujoco.MjData(m)
         mujoco.mj_forward(m, d)
         table = m.geom("table").id
@@ -49,8 +49,8 @@ def test_objects_rest_on_table_without_overlap_and_stay_put():
             c = d.contact[k]
             assert table in (c.geom1, c.geom2) and c.dist > -1e-3
         for o in sc.objects:  # lowest point on the table top, top at the stated height
-            z = np.concatenate([scenes.part_points(p, 0.001)[:, 2] for p in o.parts])
-            assert scenes.TABLE_TOP_Z - 1e-9 <= z.min() < scenes.TABLE_TOP_Z + 1e-3
+            z = np.concatenate([geometry.part_points(p, 0.001)[:, 2] for p in o.parts])
+            assert wconfig.TABLE_TOP_Z - 1e-9 <= z.min() < wconfig.TABLE_TOP_Z + 1e-3
             assert o.height - 1e-3 < z.max() <= o.height + 1e-9
         p0 = d.xpos[1:].copy()
         for _ in range(150):
@@ -59,7 +59,7 @@ def test_objects_rest_on_table_without_overlap_and_stay_put():
     assert len(kinds) >= 6
 
 
-def _finger_model(sc: scenes.Scene, g: scenes.GraspSet, k: int) -> tuple:
+def _finger_model(sc: scenes.Scene, g: grasps.GraspSet, k: int) -> tuple:
     """Scene plus static open-finger and palm boxes of grasp k, as the collision oracle."""
     c = sc.config
     yaw, z = g.yaw[k], g.center[k, 2]
@@ -72,19 +72,19 @@ def _finger_model(sc: scenes.Scene, g: scenes.GraspSet, k: int) -> tuple:
         p[2] = zc
         xml += (f'<geom name="finger{s}" type="box" pos="{p[0]} {p[1]} {p[2]}" quat="{quat}" '
                 f'size="{c.finger_thickness / 2} {g.jaw[k] / 2} {c.finger_length / 2}" material="table_mat"/>')
-    return mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc, extra_worldbody=xml)), o, j
+    return mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(sc, extra_worldbody=xml)), o, j
 
 
 def test_grasps_are_antipodal_within_opening_and_collision_free():
     n_checked = 0
     for i in range(10):
         sc = _scene(i)
-        g = scenes.grasp_candidates(sc)
+        g = grasps.grasp_candidates(sc)
         if len(g) == 0:
             continue
         assert np.all(g.opening <= sc.config.gripper_max_opening - sc.config.opening_margin + 1e-9)
         assert np.all((g.yaw >= -np.pi / 2) & (g.yaw < np.pi / 2))
-        assert np.all(g.center[:, 2] - sc.config.finger_tip_below > scenes.TABLE_TOP_Z)
+        assert np.all(g.center[:, 2] - sc.config.finger_tip_below > wconfig.TABLE_TOP_Z)
         np.testing.assert_allclose(g.height, sc.heights[g.obj])
         for k in np.random.default_rng(i).choice(len(g), min(4, len(g)), replace=False):
             m, o, _ = _finger_model(sc, g, k)
@@ -95,8 +95,8 @@ def test_grasps_are_antipodal_within_opening_and_collision_free():
             assert all(h.dist > 0 for h in hits), f"scene {i} grasp {k}: open finger hits a geom"
             # antipodal: the object spans the opening along the closing line at grasp height
             obj = sc.objects[g.obj[k]]
-            pts = np.concatenate([scenes.part_points(p, 0.002) for p in obj.parts])
-            world = pts @ scenes.quat_to_mat(obj.quat).T + np.asarray(obj.pos)
+            pts = np.concatenate([geometry.part_points(p, 0.002) for p in obj.parts])
+            world = pts @ geometry.quat_to_mat(obj.quat).T + np.asarray(obj.pos)
             rel = world - g.center[k]
             # (between the open fingers only: a concave object may reach the line beyond them)
             near = ((np.abs(rel @ np.array([-o[1], o[0], 0])) < 0.003) & (np.abs(rel[:, 2]) < 0.003)
@@ -108,9 +108,9 @@ def test_grasps_are_antipodal_within_opening_and_collision_free():
 
 
 def test_oversized_objects_get_no_grasps():
-    cfg = scenes.SceneConfig(min_objects=1, max_objects=1, kinds=("box",), half_size=(0.05, 0.06))
+    cfg = wconfig.SceneConfig(min_objects=1, max_objects=1, kinds=("box",), half_size=(0.05, 0.06))
     for s in range(5):
-        assert len(scenes.grasp_candidates(scenes.sample_scene(np.random.default_rng(s), cfg))) == 0
+        assert len(grasps.grasp_candidates(scenes.sample_scene(np.random.default_rng(s), cfg))) == 0
 
 
 def test_camera_projection_matches_mujoco_rays():

@@ -9,34 +9,34 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from hrg_jax import labeller, scenes, shapes  # noqa: E402
+from hrg_jax.world import config as wconfig, geometry, grasps, mjcf, scenes, shapes  # noqa: E402
 
-IRREGULAR = scenes.SceneConfig(min_objects=3, max_objects=3, kinds=scenes.IRREGULAR_KINDS)
+IRREGULAR = wconfig.SceneConfig(min_objects=3, max_objects=3, kinds=wconfig.IRREGULAR_KINDS)
 
 
 def _lowest_top(o: scenes.ObjectSpec) -> tuple[float, float]:
     """Lowest and highest z of an object's parts, from their exact geometry (object frame)."""
-    lo, hi = labeller._bounds(labeller.convexes(o.parts), o.parts)
+    lo, hi = geometry.parts_bounds(o.parts)
     return float(lo[2]), float(hi[2])
 
 
-def _single(kind: str, seed: int, c: scenes.SceneConfig = scenes.SceneConfig()) -> scenes.Scene:
-    size, parts, h = scenes._make_object(kind, np.random.default_rng(seed), c)
-    o = scenes.ObjectSpec(kind, size, (0.0, 0.0, scenes.TABLE_TOP_Z), 0.4, (0.5, 0.5, 0.5, 1.0), 0.8,
-                          parts, h, scenes._footprint_radius(parts))
+def _single(kind: str, seed: int, c: wconfig.SceneConfig = wconfig.SceneConfig()) -> scenes.Scene:
+    size, parts, h = scenes.make_object(kind, np.random.default_rng(seed), c)
+    o = scenes.ObjectSpec(kind, size, (0.0, 0.0, wconfig.TABLE_TOP_Z), 0.4, (0.5, 0.5, 0.5, 1.0), 0.8,
+                          parts, h, geometry.footprint_radius(parts))
     return scenes.Scene((o,), c)
 
 
-@pytest.mark.parametrize("kind", scenes.IRREGULAR_KINDS)
+@pytest.mark.parametrize("kind", wconfig.IRREGULAR_KINDS)
 def test_kind_builds_within_mjx_limits_and_rests_on_the_table(kind):
     for seed in range(3):
         sc = _single(kind, seed)
         o = sc.objects[0]
         assert all(p.type in ("box", "sphere", "capsule", "mesh") for p in o.parts)
-        assert all(len(p.vertices) <= shapes.MAX_VERTICES for p in o.parts if p.type == "mesh")
+        assert all(len(p.vertices) <= geometry.MAX_VERTICES for p in o.parts if p.type == "mesh")
         lo, hi = _lowest_top(o)
-        assert abs(lo - scenes.TABLE_TOP_Z) < 1e-9 and abs(hi - o.height) < 1e-9
-        m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
+        assert abs(lo - wconfig.TABLE_TOP_Z) < 1e-9 and abs(hi - o.height) < 1e-9
+        m = mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(sc))
         assert np.all(m.mesh_vertnum <= 32) if m.nmesh else True
         d = mujoco.MjData(m)
         mujoco.mj_forward(m, d)
@@ -50,8 +50,8 @@ def test_kind_builds_within_mjx_limits_and_rests_on_the_table(kind):
 def test_irregular_scenes_compile_and_stay_put():
     for i in range(4):
         sc = scenes.sample_scene(np.random.default_rng([11, i]), IRREGULAR)
-        assert all(o.kind in scenes.IRREGULAR_KINDS for o in sc.objects)
-        m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
+        assert all(o.kind in wconfig.IRREGULAR_KINDS for o in sc.objects)
+        m = mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(sc))
         d = mujoco.MjData(m)
         mujoco.mj_forward(m, d)
         table = m.geom("table").id
@@ -62,7 +62,7 @@ def test_irregular_scenes_compile_and_stay_put():
         assert np.linalg.norm(d.xpos[1:] - p0, axis=1).max() < 0.005
 
 
-def _check_grasps(sc: scenes.Scene, g: scenes.GraspSet, n: int, seed: int) -> int:
+def _check_grasps(sc: scenes.Scene, g: grasps.GraspSet, n: int, seed: int) -> int:
     """Check n grasps with MuJoCo alone: contacts by mj_ray with their normals, open fingers
     and palm as static boxes that must not touch anything. Returns the number checked."""
     c = sc.config
@@ -84,7 +84,7 @@ def _check_grasps(sc: scenes.Scene, g: scenes.GraspSet, n: int, seed: int) -> in
         xml += (f'<body name="palm{k}" mocap="true" pos="{p[0]} {p[1]} {p[2]}" quat="{quat}"><geom '
                 f'type="box" size="{c.hand_half_extent[0]} {c.hand_half_extent[1]} 0.1" '
                 f'material="table_mat" group="3"/></body>')
-    m = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc, extra_worldbody=xml))
+    m = mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(sc, extra_worldbody=xml))
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     gripper = {i for i in range(m.ngeom) if m.geom_group[i] == 3}
@@ -95,7 +95,7 @@ def _check_grasps(sc: scenes.Scene, g: scenes.GraspSet, n: int, seed: int) -> in
     visible = np.array([1, 1, 1, 0, 0, 0], np.uint8)
     for k in picks:
         assert g.opening[k] <= c.gripper_max_opening - c.opening_margin + 1e-9
-        assert g.center[k, 2] - c.finger_tip_below >= scenes.TABLE_TOP_Z + c.clearance - 1e-9
+        assert g.center[k, 2] - c.finger_tip_below >= wconfig.TABLE_TOP_Z + c.clearance - 1e-9
         o = np.array([np.cos(g.yaw[k]), np.sin(g.yaw[k]), 0.0])
         for s in (-1, 1):  # from each open fingertip inwards: the first hit is the contact
             gid, nrm = np.array([-1], np.int32), np.zeros(3)
@@ -110,8 +110,8 @@ def test_irregular_labels_are_antipodal_clear_and_deterministic():
     checked, objects_with_grasps = 0, 0
     for i in range(5):
         sc = scenes.sample_scene(np.random.default_rng([12, i]), IRREGULAR)
-        g = scenes.grasp_candidates(sc)
-        g2 = scenes.grasp_candidates(sc)
+        g = grasps.grasp_candidates(sc)
+        g2 = grasps.grasp_candidates(sc)
         for f in ("center", "yaw", "opening", "jaw", "obj"):
             np.testing.assert_array_equal(getattr(g, f), getattr(g2, f))
         np.testing.assert_allclose(g.height, sc.heights[g.obj])
@@ -122,11 +122,11 @@ def test_irregular_labels_are_antipodal_clear_and_deterministic():
 
 
 def test_each_kind_gets_valid_labels():
-    for kind in scenes.IRREGULAR_KINDS:
+    for kind in wconfig.IRREGULAR_KINDS:
         n = 0
         for seed in range(4):
             sc = _single(kind, seed)
-            g = scenes.grasp_candidates(sc)
+            g = grasps.grasp_candidates(sc)
             if len(g):
                 n += _check_grasps(sc, g, 3, seed)
         assert n > 0, f"no {kind} got a grasp in 4 draws"
@@ -137,7 +137,7 @@ def test_geometric_labels_agree_with_analytic_boxes():
     for seed in range(6):
         sc_a = _single("box", seed)
         sc_g = dataclasses.replace(sc_a, config=dataclasses.replace(sc_a.config, labeller="geometric"))
-        a, g = scenes.grasp_candidates(sc_a), scenes.grasp_candidates(sc_g)
+        a, g = grasps.grasp_candidates(sc_a), grasps.grasp_candidates(sc_g)
         hx, hy, _ = sc_a.objects[0].size
         cone = np.arctan(sc_a.config.label_friction)
         for k in range(len(g)):  # every geometric grasp: a face pair within the cone, its opening
@@ -157,20 +157,20 @@ def test_geometric_labels_agree_with_analytic_boxes():
 
 
 def test_default_kinds_include_irregular_and_primitive_draws_are_unchanged():
-    assert scenes.SceneConfig().kinds == scenes.PRIMITIVE_KINDS + scenes.IRREGULAR_KINDS
-    prim = scenes.SceneConfig(kinds=scenes.PRIMITIVE_KINDS)
+    assert wconfig.SceneConfig().kinds == wconfig.PRIMITIVE_KINDS + wconfig.IRREGULAR_KINDS
+    prim = wconfig.SceneConfig(kinds=wconfig.PRIMITIVE_KINDS)
     sc = scenes.sample_scene(np.random.default_rng([3, 0]), prim)
-    assert all(o.kind in scenes.PRIMITIVE_KINDS for o in sc.objects)
+    assert all(o.kind in wconfig.PRIMITIVE_KINDS for o in sc.objects)
     with pytest.raises(ValueError, match="teapot"):
-        scenes.sample_scene(np.random.default_rng(0), scenes.SceneConfig(kinds=("teapot",)))
+        scenes.sample_scene(np.random.default_rng(0), wconfig.SceneConfig(kinds=("teapot",)))
 
 
 def test_five_object_scene_labels_fast():
-    cfg = scenes.SceneConfig(min_objects=5, max_objects=5)
+    cfg = wconfig.SceneConfig(min_objects=5, max_objects=5)
     scs = [scenes.sample_scene(np.random.default_rng([13, i]), cfg) for i in range(4)]
     t0 = time.perf_counter()
     for sc in scs:
-        scenes.grasp_candidates(sc)
+        grasps.grasp_candidates(sc)
     per_scene = (time.perf_counter() - t0) / len(scs)
     assert per_scene < 1.5, f"{per_scene:.2f} s per 5-object scene"  # ~0.2 s here; loose for CI
 
@@ -201,14 +201,14 @@ def test_mesh_library_round_trip(tmp_path):
         allv = np.concatenate(a.parts)
         assert abs(allv[:, 2].min()) < 1e-12 and abs(np.ptp(allv, axis=0).max() - 1) < 1e-9
         assert all(len(p) <= 32 for p in a.parts)
-    cfg = scenes.SceneConfig(min_objects=2, max_objects=3, kinds=("mesh",), mesh_dir=str(folder),
+    cfg = wconfig.SceneConfig(min_objects=2, max_objects=3, kinds=("mesh",), mesh_dir=str(folder),
                              mesh_size=(0.03, 0.06))
     n_grasps, kinds = 0, set()
     for i in range(4):
         sc = scenes.sample_scene(np.random.default_rng([14, i]), cfg)
         kinds |= {o.kind for o in sc.objects}
-        mujoco.MjModel.from_xml_string(scenes.scene_mjcf(sc))
-        g = scenes.grasp_candidates(sc)
+        mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(sc))
+        g = grasps.grasp_candidates(sc)
         n_grasps += len(g)
         if len(g):
             _check_grasps(sc, g, 3, i)
@@ -225,7 +225,7 @@ def test_coacd_splits_a_non_convex_mesh(tmp_path):
     # the notch of the L stays empty: its corner region holds no part
     pts = np.array([[0.8, 0.8, 0.25]])  # normalised frame: the L spans [-0.5, 0.5]^2, notch at +x+y
     for p in ell.parts:
-        n, off = scenes._hull_planes(p)
+        n, off = geometry.hull_planes(p)
         assert not np.all(pts @ n.T <= off - 1e-6)
 
 
@@ -238,7 +238,7 @@ def test_bad_mesh_files_are_named(tmp_path):
     with pytest.raises(ValueError, match="no mesh files"):
         shapes.load_mesh_library(tmp_path / "empty")
     with pytest.raises(ValueError, match="mesh_dir"):
-        scenes.sample_scene(np.random.default_rng(0), scenes.SceneConfig(kinds=("mesh",)))
+        scenes.sample_scene(np.random.default_rng(0), wconfig.SceneConfig(kinds=("mesh",)))
 
 
 def test_dataset_writer_round_trip_with_irregular_kinds():
@@ -248,7 +248,7 @@ def test_dataset_writer_round_trip_with_irregular_kinds():
     n = 0
     for i in range(3):
         s = synthetic.render_sample(5, i, rc, IRREGULAR)
-        assert all(o.kind in scenes.IRREGULAR_KINDS for o in s["scene"].objects)
+        assert all(o.kind in wconfig.IRREGULAR_KINDS for o in s["scene"].objects)
         if len(s["rects"]):
             r, c = np.round(s["rects"][:, :2]).astype(int).T
             assert np.all(s["mask"][r, c] == 255), "every rectangle centre sees an object"

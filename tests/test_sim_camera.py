@@ -8,7 +8,7 @@ import numpy as np
 from mujoco import mjx
 
 import hrg_jax.models as models
-from hrg_jax import camera as hcam
+from hrg_jax.world import camera as hcam
 from sim import camera as cam
 from sim import controller as C
 from sim import env as E

@@ -23,37 +23,29 @@ __all__ = ["DatasetError", "RawSample", "CornellSource", "JacquardSource", "Gras
            "normalise_depth", "normalise_rgb", "KINDS"]
 
 
-def open_source(kind: str, data_dir: str | Path | None, *, depth: str = "perfect", skip_bad: bool = False,
-                cache_dir: str | Path = "workdir/data", synthetic_num: int = 2000, synthetic_size: int = 224,
-                seed: int = 0) -> JacquardSource | CornellSource:
-    """A dataset reader; ``synthetic`` without ``data_dir`` generates (or reuses) a cached set."""
+def open_source(kind: str, data_dir: str | Path | None, *, depth: str = "perfect",
+                skip_bad: bool = False) -> JacquardSource | CornellSource:
+    """A dataset reader; ``synthetic`` reads a generated set (hrg_jax.data.synthetic, Jacquard format)."""
     if kind == "cornell":
         return CornellSource(_need(data_dir, kind), skip_bad)
-    if kind == "jacquard":
+    if kind in ("jacquard", "synthetic"):
         return JacquardSource(_need(data_dir, kind), depth, skip_bad)
-    if kind == "synthetic":
-        if data_dir is None:
-            from hrg_jax.data import synthetic  # imports MuJoCo: only when needed
-
-            data_dir = synthetic.ensure(cache_dir, synthetic_num, seed, synthetic.RenderConfig(size=synthetic_size))
-        return JacquardSource(data_dir, depth, skip_bad)
     raise ValueError(f"dataset kind must be one of {KINDS}, got {kind!r}")
 
 
 def _need(data_dir: str | Path | None, kind: str) -> Path:
     """The data folder, or a clear error when a real dataset was asked for without one."""
     if data_dir is None:
-        raise ValueError(f"--dataset {kind} needs a data folder (it cannot be downloaded here); "
-                         "leave --dataset unset to use the built-in synthetic data")
+        hint = ("generate one with python -m hrg_jax.data.synthetic --out DIR" if kind == "synthetic" else
+                "it cannot be downloaded here; leave --dataset unset to use the built-in synthetic data")
+        raise ValueError(f"--dataset {kind} needs a data folder ({hint})")
     return Path(data_dir)
 
 
 def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *, input_mode: str = "rgbd",
                   output_size: int = 224, depth: str = "perfect", crop: str = "center",
                   crop_size: int | None = None, split: str = "image", fold: int = 0, n_folds: int = 5,
-                  seed: int = 0, skip_bad: bool = False, cache_dir: str | Path = "workdir/data",
-                  synthetic_num: int = 2000, synthetic_size: int = 224,
-                  zoom_range: tuple[float, float] = (0.5, 1.0), scan: bool = True) -> tuple[GraspDataset, GraspDataset]:
+                  seed: int = 0, skip_bad: bool = False, zoom_range: tuple[float, float] = (0.5, 1.0), scan: bool = True) -> tuple[GraspDataset, GraspDataset]:
     """(train, validation) datasets with the published split and input protocol (docs/DATA.md).
 
     Jacquard / synthetic: 90/10 by sorted object folder, the whole image resized to
@@ -63,8 +55,7 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
     ``crop_size`` > 0 takes that window instead, resized to ``output_size``. ``scan``: check every
     sample's files first (hrg_jax.data.scan): bad ones raise, or are dropped under ``skip_bad``.
     """
-    src = open_source(kind, data_dir, depth=depth, skip_bad=skip_bad, cache_dir=cache_dir,
-                      synthetic_num=synthetic_num, synthetic_size=synthetic_size, seed=seed)
+    src = open_source(kind, data_dir, depth=depth, skip_bad=skip_bad)
     meta = {"dataset": kind, "data_dir": str(getattr(src, "root", data_dir))}
     if kind == "cornell":
         train_idx, val_idx = cornell_folds(src, n_folds, split, seed)[fold]

@@ -12,21 +12,19 @@ import argparse
 import json
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from hrg_jax.data import open_source
 from hrg_jax.data.base import DatasetError
 from hrg_jax.data.preprocess import prepare, protocol_crop_size
+from hrg_jax.grasp import decode_batch, draw_targets
+from hrg_jax.metrics import grasp_correct
 
 
 def _roundtrip(rect_sets: list[np.ndarray], size: int, chunk: int = 8) -> np.ndarray:
     """Per sample: does the top-1 decoded grasp of its own target maps match its rectangles?"""
-    import jax
-    import jax.numpy as jnp
-
-    from hrg_jax.grasp import decode_batch, draw_targets
-    from hrg_jax.metrics import grasp_correct
-
     @jax.jit
     def score(maps, gt, gt_valid):
         d = decode_batch(maps, max_grasps=1)

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from hrg_jax.data.cornell_depth import inpaint  # the real Cornell TIFFs' hole filling
+
 
 @dataclass(frozen=True)
 class SensorConfig:
@@ -56,7 +58,5 @@ def sensor_depth(z_depth: np.ndarray, ranges: np.ndarray, rng: np.random.Generat
         cv2.ellipse(blobs, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
     out = np.where(holes | (blobs > 0) | ~valid, 0.0, out).astype(np.float32)
     if rng.random() < sc.inpaint_prob and (out == 0).any() and (out > 0).any():
-        from hrg_jax.data.cornell_depth import inpaint  # the real Cornell TIFFs' hole filling
-
         out = inpaint(out).astype(np.float32)
     return out

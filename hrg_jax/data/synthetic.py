@@ -1,6 +1,6 @@
-"""Built-in synthetic grasp data: scenes.py scenes rendered by MuJoCo, written as Jacquard.
+"""Built-in synthetic grasp data: the scene world's scenes rendered by MuJoCo, written as Jacquard.
 
-Each image i comes from ``np.random.default_rng([seed, i])``: a scene (hrg_jax.scenes, the
+Each image i comes from ``np.random.default_rng([seed, i])``: a scene (hrg_jax.world, the
 generator the simulator uses too), a top-down camera at a random height (near and far views,
 the paper's key scenario), depth by ``mujoco.mj_multiRay`` (z-depth, no GL needed), RGB by
 MuJoCo's offscreen renderer when a GL backend works (else ray-cast shading), a mask and the
@@ -24,7 +24,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported; ignored 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hrg_jax import camera, scenes  # noqa: E402
+from hrg_jax.world import camera, mjcf, scenes  # noqa: E402
+from hrg_jax.world.config import TABLE_TOP_Z, SceneConfig, kinds_from_spec  # noqa: E402
+from hrg_jax.world.grasps import GraspSet, grasp_candidates  # noqa: E402
 from hrg_jax.data.jacquard import write_sample  # noqa: E402
 from hrg_jax.data.sensor import SensorConfig, sensor_depth  # noqa: E402
 
@@ -102,7 +104,7 @@ def _texture(rng: np.random.Generator, size: int) -> np.ndarray:
 
 def sample_camera(rng: np.random.Generator, rc: RenderConfig) -> tuple[np.ndarray, np.ndarray, float, float]:
     """(position, rotation camera->world, vertical fov in degrees, tilt in radians) of a view."""
-    target = (*rng.uniform(-rc.xy_offset, rc.xy_offset, 2), scenes.TABLE_TOP_Z)
+    target = (*rng.uniform(-rc.xy_offset, rc.xy_offset, 2), TABLE_TOP_Z)
     distance = rng.uniform(*rc.height)
     tilt = np.deg2rad(rng.uniform(*rc.tilt_deg))
     azimuth, roll = rng.uniform(-np.pi, np.pi, 2)
@@ -112,11 +114,11 @@ def sample_camera(rng: np.random.Generator, rc: RenderConfig) -> tuple[np.ndarra
 
 
 def render_sample(seed: int, index: int, rc: RenderConfig = RenderConfig(),
-                  sc: scenes.SceneConfig = scenes.SceneConfig()) -> dict:
+                  sc: SceneConfig = SceneConfig()) -> dict:
     """Render image ``index``: rgb, depth (z, m), sensor depth, mask, rects [G,5], camera, scene."""
     rng = np.random.default_rng([seed, index])
     scene = scenes.sample_scene(rng, sc)
-    grasps = scenes.grasp_candidates(scene)
+    grasps = grasp_candidates(scene)
     cam_pos, cam_rot, fovy, tilt = sample_camera(rng, rc)
     half = float(rng.uniform(*rc.table_half))
     grey, tint = rng.uniform(0.3, 0.95), rng.uniform(-0.08, 0.08, 3)  # tables: white, grey, wood
@@ -126,9 +128,9 @@ def render_sample(seed: int, index: int, rc: RenderConfig = RenderConfig(),
         scene.config, table_half_size=(half, half, scene.config.table_half_size[2]), table_rgba=table_rgba))
     extra = (f'<camera name="hrg_cam" pos="{" ".join(f"{v:.6g}" for v in cam_pos)}" '
              f'xyaxes="{camera.mujoco_xyaxes(cam_rot)}" fovy="{fovy:.6g}"/>'
-             f'<geom name="floor" type="plane" size="6 6 0.1" pos="0 0 {scenes.TABLE_TOP_Z - rc.floor_below:.6g}" '
+             f'<geom name="floor" type="plane" size="6 6 0.1" pos="0 0 {TABLE_TOP_Z - rc.floor_below:.6g}" '
              f'rgba="{floor_rgba} 1"/>')
-    model = mujoco.MjModel.from_xml_string(scenes.scene_mjcf(dressed, extra_worldbody=extra))
+    model = mujoco.MjModel.from_xml_string(mjcf.scene_mjcf(dressed, extra_worldbody=extra))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     intr = camera.CameraIntrinsics(rc.size, rc.size, fovy)
@@ -166,13 +168,13 @@ def render_sample(seed: int, index: int, rc: RenderConfig = RenderConfig(),
 def _target_of(cam_pos: np.ndarray, cam_rot: np.ndarray) -> np.ndarray:
     """Where the optical axis meets the table plane."""
     axis = -cam_rot[:, 2]
-    return cam_pos + axis * (scenes.TABLE_TOP_Z - cam_pos[2]) / axis[2]
+    return cam_pos + axis * (TABLE_TOP_Z - cam_pos[2]) / axis[2]
 
 
-def project_grasps(g: scenes.GraspSet, cam_pos: np.ndarray, cam_rot: np.ndarray,
+def project_grasps(g: GraspSet, cam_pos: np.ndarray, cam_rot: np.ndarray,
                    intr: camera.CameraIntrinsics, obj_of_pixel: np.ndarray,
                    max_oblique_deg: float = 90.0, margin: float = 0.0,
-                   max_opening: float = scenes.SceneConfig.gripper_max_opening) -> np.ndarray:
+                   max_opening: float = SceneConfig.gripper_max_opening) -> np.ndarray:
     """Image rectangles [G,5] of the world grasps whose centre pixel sees their object.
 
     Each grasp is drawn where the camera sees it, on its object's top (height ``g.height``):
@@ -183,7 +185,7 @@ def project_grasps(g: scenes.GraspSet, cam_pos: np.ndarray, cam_rot: np.ndarray,
     """
     if len(g) == 0:
         return np.zeros((0, 5), np.float32)
-    top = np.c_[g.center[:, :2], scenes.TABLE_TOP_Z + g.height]
+    top = np.c_[g.center[:, :2], TABLE_TOP_Z + g.height]
     span = np.minimum(g.opening + 2 * margin, np.maximum(g.opening, max_opening))
     open_dir = np.c_[np.cos(g.yaw), np.sin(g.yaw), np.zeros(len(g))]
     jaw_dir = np.c_[-np.sin(g.yaw), np.cos(g.yaw), np.zeros(len(g))]
@@ -219,7 +221,7 @@ def _write_one(args: tuple) -> tuple[int, int, str, float]:
 
 
 def generate(out: str | Path, num: int, seed: int = 0, rc: RenderConfig = RenderConfig(),
-             sc: scenes.SceneConfig = scenes.SceneConfig(), progress: bool = True,
+             sc: SceneConfig = SceneConfig(), progress: bool = True,
              workers: int | None = None) -> Path:
     """Write ``num`` images in Jacquard format under ``out`` (one folder per scene).
 
@@ -255,7 +257,7 @@ def generate(out: str | Path, num: int, seed: int = 0, rc: RenderConfig = Render
 
 
 def ensure(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = RenderConfig(),
-           sc: scenes.SceneConfig = scenes.SceneConfig()) -> Path:
+           sc: SceneConfig = SceneConfig()) -> Path:
     """Path of a cached synthetic set with these settings, generating it first if absent."""
     settings = json.dumps([asdict(rc), asdict(sc)], sort_keys=True, default=list)
     key = f"synthetic_n{num}_s{seed}_px{rc.size}_{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
@@ -279,7 +281,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--num", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--size", type=int, default=224)
-    ap.add_argument("--max-objects", type=int, default=scenes.SceneConfig.max_objects)
+    ap.add_argument("--max-objects", type=int, default=SceneConfig.max_objects)
     ap.add_argument("--rgb", choices=["auto", "gl", "raycast", "none"], default="auto")
     ap.add_argument("--kinds", default="all",
                     help="all | primitives | irregular | meshes | a comma list of kinds (default: all)")
@@ -290,10 +292,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    from hrg_jax.pipeline import scene_kinds
-
     mesh_dir = str(a.objects) if a.objects else None
-    sc = scenes.SceneConfig(max_objects=a.max_objects, kinds=scene_kinds(a.kinds, mesh_dir), mesh_dir=mesh_dir)
+    sc = SceneConfig(max_objects=a.max_objects, kinds=kinds_from_spec(a.kinds, mesh_dir), mesh_dir=mesh_dir)
     rc = RenderConfig(size=a.size, rgb=a.rgb, tilt_deg=(0.0, a.tilt_max))
     path = generate(a.out, a.num, a.seed, rc, sc, workers=a.workers)
     print(json.dumps({k: v for k, v in json.loads((path / "synthetic.json").read_text()).items()

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from hrg_jax.data.preprocess import INPUT_MODES
 from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
+from hrg_jax.runtime import enable_onednn
 from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register
 
 __all__ = ["get", "names", "param_count", "register", "save", "load", "load_variables", "Predictor", "prepare_inference", "inference_model", "PRECISIONS",
@@ -86,8 +87,6 @@ def inference_model(spec: Mapping[str, Any], module: nn.Module, variables: Mappi
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
     if precision != "float32":
-        from hrg_jax.runtime import enable_onednn
-
         enable_onednn()  # warns when too late for this process
         overrides = {**spec.get("overrides", {}), "dtype": PRECISIONS[precision]}
         module = get(spec["model"], input_channels=spec["input_channels"], **overrides)

@@ -138,8 +138,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         log.setLevel(logging.INFO)
     if args.depth is None and args.export is None:
         ap.error("give --depth (images to predict) and/or --export DIR")
-    if args.depth is not None and args.out is None and args.figure is None:
-        ap.error("give --out grasps.json and/or --figure")
+    predicting = args.out is not None or args.figure is not None
+    if args.depth is not None and not predicting and args.export is None:
+        ap.error("give --out grasps.json and/or --figure (or --export DIR: the depth image gives its shape)")
     if args.precision == "bfloat16":
         from hrg_jax.runtime import enable_onednn
 
@@ -158,11 +159,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                               "camera_frame": "OpenCV: x right, y down, z forward (metres)",
                               "intrinsics": dict(zip(("fx", "fy", "cx", "cy"), intr)) if intr else None,
                               "images": []}
-    first_shape = None
+    first_shape = read_image(depths[0], "depth", args.depth_scale).shape if depths else None
+    if not predicting:  # --depth only gives the exported program's shape
+        depths, rgbs = [], []
     for i, (dp, rp) in enumerate(tqdm(list(zip(depths, rgbs)), desc="predict", disable=len(depths) < 2)):
         depth = read_image(dp, "depth", args.depth_scale)
         rgb = read_image(rp, "rgb") if rp is not None else None
-        first_shape = first_shape or depth.shape
         out = pred.arrays(depth, rgb, intr, args.top_k, with_maps=args.figure is not None)
         grasps = results(out, False, intr is not None)
         report["images"].append({"depth": str(dp), "rgb": str(rp) if rp else None, "shape": list(depth.shape),

@@ -84,7 +84,7 @@ def check_intrinsics(intrinsics: Any, batch: int) -> np.ndarray:
     """(fx, fy, cx, cy) per image -> float32 [B,4]; None -> NaN (no camera frame); clear errors."""
     if intrinsics is None:
         return np.full((batch, 4), np.nan, np.float32)
-    if all(hasattr(intrinsics, k) for k in ("fx", "fy", "cx", "cy")):  # hrg_jax.camera.CameraIntrinsics
+    if all(hasattr(intrinsics, k) for k in ("fx", "fy", "cx", "cy")):  # hrg_jax.world.camera.CameraIntrinsics
         # its cx, cy are continuous coordinates (pixel centres at +0.5): shift to pixel-index units
         intrinsics = (intrinsics.fx, intrinsics.fy, intrinsics.cx - 0.5, intrinsics.cy - 0.5)
     a = np.asarray(intrinsics, np.float64)

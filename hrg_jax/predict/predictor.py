@@ -12,6 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from hrg_jax import grasp as hgrasp
+from hrg_jax import models
+from hrg_jax.data.preprocess import preprocess_spec
+from hrg_jax.evaluate import load_model
 from hrg_jax.predict import core, exported
 from hrg_jax.predict.exported import Grasp
 
@@ -22,8 +25,6 @@ def protocol_from(spec: dict[str, Any], cfg: Any = None, *, image_size: int | No
                   crop_size: int | None = None) -> core.Protocol:
     """The model's recorded preprocessing (model.json "preprocess", else the training config, else
     a logged fallback), with optional overrides (crop_size 0 = the whole image's shorter side)."""
-    from hrg_jax.data.preprocess import preprocess_spec
-
     pre = spec.get("preprocess")
     if pre is None and cfg is not None:
         pre = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, getattr(cfg, "crop_size", 0))
@@ -59,9 +60,6 @@ class GraspPredictor:
         precision "bfloat16" runs the network in bfloat16 (weights stored in float32 are cast
         once): several times faster on CPUs with AMX, with the accuracy in docs/PERFORMANCE.md.
         """
-        from hrg_jax import models
-        from hrg_jax.evaluate import load_model
-
         spec, module, variables, cfg = load_model(directory, checkpoint)
         protocol = protocol_from(spec, cfg, image_size=image_size, crop_size=crop_size)
         module, variables = models.inference_model(spec, module, variables, precision, protocol.image_size)

@@ -1,4 +1,4 @@
-"""General top-down grasp labeller for any object made of convex parts (scenes.Part).
+"""General top-down grasp labeller for any object made of convex parts (geometry.Part).
 
 Method: exact ray casting in numpy against each part's own geometry (half-space planes of
 boxes and convex meshes from qhull, spheres, capsules), which gives every entry AND exit
@@ -16,13 +16,13 @@ would need a compiled model per object. Per object, in its own frame:
 4. Height: the grasp sits ``grasp_depth`` below the run's local top (from a height map),
    but at least ``min_contact_height`` above the material's bottom under both contacts and
    below their tops; a line keeps a run at the level nearest that height and at up to
-   ``label_alt_levels`` shallower ones (ranked), and scenes.grasp_candidates keeps the
+   ``label_alt_levels`` shallower ones (ranked), and grasps.grasp_candidates keeps the
    best-ranked one whose gripper is clear (a shallower grasp when the deep one collides).
 5. Jaw support: for each jaw size, parallel lines at +-jaw/2 meet the object within
    ``jaw_support_tol`` of both contacts.
 
 The gripper collision checks (fingers, palm, between the fingers) against the object, its
-neighbours and the table are scenes.grasp_candidates', shared with the analytic labels.
+neighbours and the table are grasps.grasp_candidates', shared with the analytic labels.
 Deterministic: no random draws.
 """
 from __future__ import annotations
@@ -31,7 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hrg_jax import scenes
+from hrg_jax.world.config import TABLE_TOP_Z, SceneConfig
+from hrg_jax.world.geometry import Part, hull_planes, parts_bounds, quat_to_mat
 
 _BIG = 1e9
 
@@ -48,16 +49,16 @@ class Convex:
     radius: float = 0.0
 
 
-def convexes(parts: tuple[scenes.Part, ...]) -> list[Convex]:
+def convexes(parts: tuple[Part, ...]) -> list[Convex]:
     """Object-frame ray-casting geometry of an object's parts."""
     out = []
     for p in parts:
-        rot, pos = scenes.quat_to_mat(p.quat), np.asarray(p.pos, dtype=np.float64)
+        rot, pos = quat_to_mat(p.quat), np.asarray(p.pos, dtype=np.float64)
         if p.type == "box":
             n = np.concatenate([rot.T, -rot.T])                    # rows: +-local axes, world frame
             out.append(Convex("planes", n, n @ pos + np.tile(np.asarray(p.size, float), 2)))
         elif p.type == "mesh":
-            n, d = scenes._hull_planes(np.asarray(p.vertices))
+            n, d = hull_planes(np.asarray(p.vertices))
             n = n @ rot.T
             out.append(Convex("planes", n, d + n @ pos))
         elif p.type == "sphere":
@@ -185,27 +186,15 @@ def _lookup(hmap: np.ndarray, origin: np.ndarray, cell: float, xy: np.ndarray) -
     return hmap[i, j]
 
 
-def _bounds(cvs: list[Convex], parts: tuple[scenes.Part, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """Object-frame axis-aligned bounds of the parts."""
-    los, his = [], []
-    for p in parts:
-        lo, hi = scenes._extent(p)
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        w = corners @ scenes.quat_to_mat(p.quat).T + np.asarray(p.pos)
-        los.append(w.min(0))
-        his.append(w.max(0))
-    return np.min(los, 0), np.max(his, 0)
-
-
-def label_object(parts: tuple[scenes.Part, ...], c: scenes.SceneConfig) -> np.ndarray:
+def label_object(parts: tuple[Part, ...], c: SceneConfig) -> np.ndarray:
     """Antipodal top-down grasps of one object alone, object frame: rows (x, y, z, yaw,
     opening, jaw, line, position along the line, rank). A line (with its jaw) holds a grasp
     at several heights (rank 0: the preferred one, then shallower): keep the best clear one
-    per line and position (scenes.grasp_candidates does)."""
+    per line and position (grasps.grasp_candidates does)."""
     cvs = convexes(parts)
-    lo_b, hi_b = _bounds(cvs, parts)
+    lo_b, hi_b = parts_bounds(parts)
     top = float(hi_b[2])
-    min_z = scenes.TABLE_TOP_Z + c.finger_tip_below + c.clearance
+    min_z = TABLE_TOP_Z + c.finger_tip_below + c.clearance
     step, sp = c.label_level_step, c.label_spacing
     levels = min_z + step * np.arange(max(0, int(np.floor((top - c.min_contact_height - min_z) / step)) + 1))
     if not len(levels):
@@ -260,7 +249,7 @@ def label_object(parts: tuple[scenes.Part, ...], c: scenes.SceneConfig) -> np.nd
     k = np.clip(np.round((z_star - min_z) / step), k_lo, k_hi)
     lev = np.round((L[ray] - min_z) / step)
     # the preferred level and up to label_alt_levels shallower ones, for when the preferred
-    # one's fingers hit something (scenes.grasp_candidates keeps the best clear one)
+    # one's fingers hit something (grasps.grasp_candidates keeps the best clear one)
     ok = (k_lo <= k_hi) & (lev >= k) & (lev <= np.minimum(k + c.label_alt_levels, k_hi))
     rank = (lev - k)[ok]
     ray, lo, hi, z = ray[ok], lo[ok], hi[ok], L[ray][ok]

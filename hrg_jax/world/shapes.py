@@ -1,9 +1,9 @@
-"""Irregular objects for hrg_jax.scenes: procedural kinds and user meshes, all unions of
+"""Irregular objects of the scene world: procedural kinds and user meshes, all unions of
 convex parts that MuJoCo and MJX collide (boxes and convex meshes of <= 32 vertices).
 
 Every builder returns (size, parts, height) in the object frame: z = 0 is the table top,
 the object's lowest point lies on it and each object rests on a flat base (or on several),
-so it stays put when dropped. Kinds (scenes.IRREGULAR_KINDS):
+so it stays put when dropped. Kinds (config.IRREGULAR_KINDS):
 
 - blob: a superellipsoid (rounded box to ellipsoid) with a flat base, one convex mesh
 - rock: the convex hull of random points over a random flat base, one convex mesh
@@ -23,32 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from hrg_jax import scenes
+from hrg_jax.world.config import SceneConfig
+from hrg_jax.world.geometry import MAX_VERTICES, Part, convex_part, prism_vertices
 
-MAX_VERTICES = 32  # per convex mesh part (MJX, scenes module docstring)
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")
 
 
-def convex_part(points: np.ndarray, max_vertices: int = MAX_VERTICES) -> scenes.Part:
-    """A convex mesh part: the hull of points [N,3], decimated to <= max_vertices vertices."""
-    from scipy.spatial import ConvexHull
-
-    v = np.asarray(points, dtype=np.float64)
-    v = v[ConvexHull(v).vertices]
-    if len(v) > max_vertices:  # farthest-point subset of the hull's vertices, lowest first
-        keep = [int(np.argmin(v[:, 2]))]
-        dist = np.linalg.norm(v - v[keep[0]], axis=1)
-        while len(keep) < max_vertices:
-            keep.append(int(np.argmax(dist)))
-            dist = np.minimum(dist, np.linalg.norm(v - v[keep[-1]], axis=1))
-        v = v[np.sort(keep)]
-        v = v[ConvexHull(v).vertices]
-    return scenes.Part("mesh", (), (0.0, 0.0, 0.0), vertices=v)
-
-
-def _prism(poly_xy: np.ndarray, z0: float, z1: float) -> scenes.Part:
+def _prism(poly_xy: np.ndarray, z0: float, z1: float) -> Part:
     """A vertical convex prism over a convex polygon (<= 16 corners)."""
-    return convex_part(scenes._prism_vertices(np.asarray(poly_xy), z0, z1))
+    return convex_part(prism_vertices(np.asarray(poly_xy), z0, z1))
 
 
 def _spow(x: np.ndarray, e: float) -> np.ndarray:
@@ -56,7 +39,7 @@ def _spow(x: np.ndarray, e: float) -> np.ndarray:
     return np.sign(x) * np.abs(x) ** e
 
 
-def _blob(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _blob(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (semi-axis x, semi-axis y, height, vertical exponent, horizontal exponent)."""
     ax, ay = rng.uniform(*c.irregular_half_size, 2)
     h = rng.uniform(*c.irregular_height)
@@ -85,7 +68,7 @@ def _rock_points(rng: np.random.Generator, rx: float, ry: float, h: float) -> np
                            [[0.0, 0.0, h]]])
 
 
-def _rock(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _rock(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (half extent x, half extent y, height) of the sampling ellipsoid."""
     rx, ry = rng.uniform(*c.irregular_half_size, 2)
     h = rng.uniform(*c.irregular_height)
@@ -93,7 +76,7 @@ def _rock(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
     return (rx, ry, h), (part,), float(part.vertices[:, 2].max())
 
 
-def _rock_cluster(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _rock_cluster(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (number of rocks,): 2-4 smaller rocks, each overlapping the previous one."""
     n = int(rng.integers(2, 5))
     lo, hi = c.irregular_half_size
@@ -130,7 +113,7 @@ def _convex_fan(poly: np.ndarray) -> list[np.ndarray]:
     return pieces
 
 
-def _extrusion(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _extrusion(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (corners, outer radius, height): a star polygon extruded, as convex prisms."""
     n = int(rng.integers(6, 11))
     r = rng.uniform(*c.irregular_half_size) * 1.2
@@ -153,7 +136,7 @@ def _ring(n: int, r0: float, r1: float, thick: float, z0: float, z1: float, phas
     return tuple(parts)
 
 
-def _container(n: int, r: float, r_top: float, h: float, wall: float) -> tuple[scenes.Part, ...]:
+def _container(n: int, r: float, r_top: float, h: float, wall: float) -> tuple[Part, ...]:
     """A flat n-gon base plus tapered walls: the parts of mugs, bowls and pans."""
     ang = 2 * np.pi * np.arange(n) / n
     base = _prism(r * np.c_[np.cos(ang), np.sin(ang)], 0.0, wall)
@@ -161,7 +144,7 @@ def _container(n: int, r: float, r_top: float, h: float, wall: float) -> tuple[s
     return (base,) + _ring(n, r_base_top, r_top, wall, wall, h, 0.0)
 
 
-def _mug(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _mug(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (base radius, top radius, height, wall, handle gap)."""
     r = rng.uniform(*c.container_radius)
     r_top = r * rng.uniform(1.0, 1.2)
@@ -171,13 +154,13 @@ def _mug(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
     z_lo, z_hi = h * rng.uniform(0.15, 0.3), h * rng.uniform(0.7, 0.85)
     rad = lambda z: r + (r_top - r) * z / h  # noqa: E731
     x_out = max(rad(z_lo), rad(z_hi)) + gap
-    handle = tuple(scenes.Part("box", ((x_out - rad(z) + wall) / 2, w / 2, t / 2),
+    handle = tuple(Part("box", ((x_out - rad(z) + wall) / 2, w / 2, t / 2),
                                ((x_out + rad(z) - wall) / 2, 0.0, z)) for z in (z_lo, z_hi))
-    handle += (scenes.Part("box", (t / 2, w / 2, (z_hi - z_lo + t) / 2), (x_out + t / 2, 0.0, (z_lo + z_hi) / 2)),)
+    handle += (Part("box", (t / 2, w / 2, (z_hi - z_lo + t) / 2), (x_out + t / 2, 0.0, (z_lo + z_hi) / 2)),)
     return (r, r_top, h, wall, gap), _container(10, r, r_top, h, wall) + handle, h
 
 
-def _bowl(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _bowl(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (base radius, top radius, height, wall)."""
     r = rng.uniform(*c.container_radius)
     r_top, h = r * rng.uniform(1.0, 1.15), rng.uniform(0.025, 0.05)
@@ -185,24 +168,24 @@ def _bowl(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
     return (r, r_top, h, wall), _container(12, r, r_top, h, wall), h
 
 
-def _pan(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _pan(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (base radius, top radius, height, wall, handle length)."""
     r = rng.uniform(*c.container_radius)
     r_top, h = r * rng.uniform(1.05, 1.2), rng.uniform(0.02, 0.035)
     wall = rng.uniform(*c.wall_thickness)
     length, t, w = rng.uniform(0.05, 0.09), rng.uniform(0.008, 0.015), rng.uniform(0.015, 0.025)
-    handle = scenes.Part("box", ((length + wall) / 2, w / 2, t / 2),
+    handle = Part("box", ((length + wall) / 2, w / 2, t / 2),
                          (r_top - wall + (length + wall) / 2, 0.0, h - t / 2))
     return (r, r_top, h, wall, length), _container(10, r, r_top, h, wall) + (handle,), h
 
 
-def _u(rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def _u(rng: np.random.Generator, c: SceneConfig) -> tuple:
     """size = (width along x, arm length along y, thickness, height): arms at +-x toward +y."""
     t, hz = rng.uniform(*c.thickness), rng.uniform(*c.half_height)
     a1, a2 = 2 * rng.uniform(*c.irregular_half_size), 2 * rng.uniform(*c.irregular_half_size)
     a1, a2 = max(a1, 2 * t + 0.02), max(a2, 2 * t)
-    bar = scenes.Part("box", (a1 / 2, t / 2, hz), (0.0, t / 2 - a2 / 2, hz))
-    arms = tuple(scenes.Part("box", (t / 2, a2 / 2, hz), (s * (a1 / 2 - t / 2), 0.0, hz)) for s in (-1, 1))
+    bar = Part("box", (a1 / 2, t / 2, hz), (0.0, t / 2 - a2 / 2, hz))
+    arms = tuple(Part("box", (t / 2, a2 / 2, hz), (s * (a1 / 2 - t / 2), 0.0, hz)) for s in (-1, 1))
     return (a1, a2, t, 2 * hz), (bar,) + arms, 2 * hz
 
 
@@ -299,14 +282,14 @@ def _library(directory: str, max_parts: int) -> dict[str, MeshAsset]:
     return {a.name: a for a in load_mesh_library(directory, max_parts=max_parts)}
 
 
-def library_names(c: scenes.SceneConfig) -> tuple[str, ...]:
+def library_names(c: SceneConfig) -> tuple[str, ...]:
     """Names of the meshes of c.mesh_dir, sorted (the kinds 'mesh:<name>')."""
     if not c.mesh_dir:
         raise ValueError("kind 'mesh' needs SceneConfig.mesh_dir (a folder of OBJ/STL meshes)")
     return tuple(sorted(_library(str(c.mesh_dir), c.mesh_max_parts)))
 
 
-def make_object(kind: str, rng: np.random.Generator, c: scenes.SceneConfig) -> tuple:
+def make_irregular(kind: str, rng: np.random.Generator, c: SceneConfig) -> tuple:
     """Random (size, parts, height) of an irregular kind or of 'mesh:<name>' (size = (scale,))."""
     if kind in BUILDERS:
         return BUILDERS[kind](rng, c)
@@ -315,5 +298,5 @@ def make_object(kind: str, rng: np.random.Generator, c: scenes.SceneConfig) -> t
     if name not in lib:
         raise ValueError(f"kind {kind!r}: no mesh {name!r} in SceneConfig.mesh_dir={c.mesh_dir!r}")
     scale = float(rng.uniform(*c.mesh_size))
-    parts = tuple(scenes.Part("mesh", (), (0.0, 0.0, 0.0), vertices=v * scale) for v in lib[name].parts)
+    parts = tuple(Part("mesh", (), (0.0, 0.0, 0.0), vertices=v * scale) for v in lib[name].parts)
     return (scale,), parts, float(max(p.vertices[:, 2].max() for p in parts))
