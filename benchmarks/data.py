@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hrg_jax.data import Loader, build_dataset
+from hrg_jax.machine import machine_line
 
 
 def pipeline_rate(ds, batch: int, workers: int, batches: int) -> float:
@@ -86,6 +87,7 @@ def main() -> None:
 
         data_dir = synthetic.ensure(a.cache_dir, a.num, 0, synthetic.RenderConfig(size=a.size))
     train, _ = build_dataset(a.dataset, data_dir, input_mode=a.input, output_size=a.size)
+    print(f"# {machine_line()}")
     print(f"dataset {a.dataset}: {len(train)} training samples, input {a.input}, {a.size}x{a.size}, "
           f"batch {a.batch}, augmentation on")
     for w in range(a.max_workers + 1):

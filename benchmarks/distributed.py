@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from hrg_jax.machine import machine, machine_line
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,6 +61,7 @@ def main() -> None:
                   "--seed", str(args.seed)]
     layouts = [("1 process, 2 devices (reference)", 1, 2), ("1 process, 1 device", 1, 1),
                ("2 processes x 1 device", 2, 1)]
+    print(f"# {machine_line()}", flush=True)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         ref = None
@@ -76,7 +78,7 @@ def main() -> None:
                   f"{r['compile_s']:5.1f} s | success {r['success_rate']:.3f} | outcomes = reference: "
                   f"{r['outcomes_equal_reference']}", flush=True)
     print(json.dumps({"physics": args.physics, "num_envs": args.num_envs, "mode": args.mode,
-                      "cpus": os.cpu_count(), "rows": rows}))
+                      "machine": machine(), "rows": rows}))
 
 
 if __name__ == "__main__":

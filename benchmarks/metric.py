@@ -19,6 +19,7 @@ from shapely.geometry import Polygon
 
 from hrg_jax.grasp import rect_to_corners, wrap_angle
 from hrg_jax.metrics import grasp_correct
+from hrg_jax.machine import machine_line
 
 
 def make_data(rng: np.random.Generator, n: int, g: int) -> tuple[np.ndarray, np.ndarray]:
@@ -80,6 +81,7 @@ def main() -> None:
     loop_s = time.perf_counter() - t0
 
     same = bool(np.array_equal(ours, ref))
+    print(f"# {machine_line()}")
     print(f"data: {args.images} images x 1 prediction x {args.gts} ground truths (seed {args.seed})")
     print(f"reference  shapely per-image loop : {loop_s:9.3f} s   accuracy {ref.mean():.4f}")
     print(f"hrg_jax    grasp_correct (jit)    : {jax_s:9.4f} s   accuracy {ours.mean():.4f}   "

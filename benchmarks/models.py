@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import signal
 import statistics
@@ -45,6 +44,8 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from hrg_jax.machine import machine, machine_line
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTENDERS = ("jax", "jax-bf16", "torch", "torch-bf16", "torch-compile")
@@ -246,17 +247,6 @@ def run_worker(cmd: list[str], timeout: float) -> dict[str, Any]:
     return {"error": f"exit code {p.returncode}: {tail[0][:200]}"}
 
 
-def cpu_model() -> str:
-    """The CPU model name from /proc/cpuinfo (else platform's guess)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def version(pkg: str) -> str:
     try:
         return metadata.version(pkg)
@@ -338,7 +328,7 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"[{name}:{size} {task} b{batch} round {r + 1}/{args.rounds}] {k}: {status} "
                       f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
-    print(f"# jax {version('jax')}, torch {version('torch')}; os.cpu_count() = {os.cpu_count()}; CPU: {cpu_model()}")
+    print(f"# {machine_line()}; jax {version('jax')}, torch {version('torch')}")
     for k in args.contenders:
         for info in sorted(infos.get(k, ())):
             print(f"# {k} workers: {info}")
@@ -370,7 +360,7 @@ def main(argv: list[str] | None = None) -> None:
             print("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
 
     if args.json:
-        dump = {"command": command, "cpu": cpu_model(), "cpu_count": os.cpu_count(),
+        dump = {"command": command, "machine": machine(),
                 "versions": {"jax": version("jax"), "torch": version("torch")},
                 "infos": {k: sorted(v) for k, v in infos.items()}, "params": params,
                 "settings": {k: getattr(args, k) for k in ("rounds", "repeats", "warmup", "input_channels", "reference")},

@@ -32,6 +32,7 @@ from hrg_jax import models  # noqa: E402
 from hrg_jax.predict.core import Protocol  # noqa: E402
 from hrg_jax.predict.exported import load as load_exported  # noqa: E402
 from hrg_jax.predict.predictor import GraspPredictor  # noqa: E402
+from hrg_jax.machine import machine_line  # noqa: E402
 
 DEFAULT = ("hrgnet_tiny:96", "hrgnet_w18_small:224", "hrgnet_w48:224")
 PAPER_MS = 52.6  # the paper: HRG-Net, ms per image on an RTX 2080 Super GPU
@@ -99,6 +100,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         enable_onednn()  # before the first jax computation
     depth = sensor_depth(tuple(int(v) for v in args.sensor.split(",")))
     dev = jax.devices()[0]
+    print(f"# {machine_line()}")
     print(f"device: {dev.platform} ({dev.device_kind}), {jax.device_count()} device(s); sensor "
           f"{depth.shape[0]}x{depth.shape[1]} depth, whole image -> network size; {args.repeats} timed calls; "
           f"{args.precision}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")

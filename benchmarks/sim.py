@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from hrg_jax.machine import machine, machine_line
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -44,6 +46,7 @@ def main() -> None:
     from sim import native
     from sim import rollout as R
 
+    print(f"# {machine_line()}", flush=True)
     cfg = E.SimConfig()
     mj = E.build_model(cfg)
     idx = E.object_index(mj, cfg)
@@ -88,7 +91,7 @@ def main() -> None:
               f"steps/s (compile {compile_s:5.1f} s) | native {r['native_grasps_per_s']:7.2f} grasps/s "
               f"{r['native_physics_steps_per_s']:9.0f} steps/s | MJX/native {r['ratio_mjx_to_native']:.2f} | "
               f"agree {same:.2f}", flush=True)
-    result = {"model": name, "resolution": args.resolution, "devices": ndev,
+    result = {"machine": machine(), "model": name, "resolution": args.resolution, "devices": ndev,
               "episode_physics_steps": steps, "rows": rows,
               "bar_mjx_64_envs_ge_5": next((r["mjx_grasps_per_s"] >= 5 for r in rows if r["envs"] == 64), None)}
     print(json.dumps(result))

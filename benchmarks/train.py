@@ -19,8 +19,9 @@ import numpy as np  # noqa: E402
 
 from hrg_jax import models  # noqa: E402
 from hrg_jax.config import TrainConfig  # noqa: E402
-from hrg_jax.train import TRAIN_KEYS, Placement, state_to_tree, tree_to_state, init_state, make_optimizer, \
-    make_train_step  # noqa: E402
+from hrg_jax.machine import machine_line  # noqa: E402
+from hrg_jax.train import TRAIN_KEYS, Placement, init_state, make_optimizer, make_train_step, state_to_tree, \
+    tree_to_state  # noqa: E402
 
 
 def images_per_s(cfg: TrainConfig, devices: int, steps: int) -> tuple[float, float]:
@@ -61,6 +62,7 @@ def main() -> None:
     cfg = TrainConfig(model=args.model, image_size=args.image_size, batch_size=args.batch_size)
     one, c1 = images_per_s(cfg, 1, args.steps)
     two, c2 = images_per_s(cfg, 2, args.steps)
+    print(f"# {machine_line()}")
     print(f"{args.model} @ {args.image_size}px, batch {args.batch_size}, {args.steps} steps, "
           f"{jax.device_count()} local devices ({jax.devices()[0].platform})")
     print(f"reference  1 device : {one:8.1f} images/s   (compile {c1:.1f} s)")

@@ -1,5 +1,6 @@
 """XLA:CPU settings made before jax starts: virtual CPU devices and the compile cache for the
-simulator's CLIs, and the oneDNN flags of the bfloat16 path (docs/PERFORMANCE.md).
+simulator's CLIs, the oneDNN flags of the bfloat16 path (docs/PERFORMANCE.md), and which
+precision suits this CPU (``resolve_precision``).
 
 `--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT`
 hands XLA's dots to oneDNN, which runs bfloat16 dots on the CPU's matrix unit (AMX) where it
@@ -21,6 +22,9 @@ import os
 import sys
 from pathlib import Path
 
+from hrg_jax.machine import fast_bfloat16
+
+PRECISION_CHOICES = ("auto", "float32", "bfloat16")
 ONEDNN_FLAGS = ("--xla_cpu_use_onednn=true", "--xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT")
 
 log = logging.getLogger("hrg_jax")
@@ -57,3 +61,23 @@ def setup_cpu_jax(devices: int) -> None:
     if devices > 0 and "jax" not in sys.modules:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                    + f" --xla_force_host_platform_device_count={devices}").strip()
+
+
+def resolve_precision(precision: str) -> tuple[str, str]:
+    """(float32 | bfloat16, the reason) for a requested precision. ``auto``: bfloat16 where the
+    CPU has a fast bfloat16 path (AMX or AVX512-BF16, not capped by XLA_FLAGS or
+    ONEDNN_MAX_CPU_ISA), else float32; an explicit bfloat16 without one logs a warning (on an
+    AVX2-only CPU it made HRG-Net W48 1.5x slower than float32, docs/PERFORMANCE.md)."""
+    if precision not in PRECISION_CHOICES:
+        raise ValueError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
+    fast, why = fast_bfloat16()
+    if precision == "auto":
+        chosen = "bfloat16" if fast else "float32"
+        reason = f"auto: {why}" + ("" if fast else " (bfloat16 would run slower than float32)")
+        log.info("precision %s (%s)", chosen, reason)
+        return chosen, reason
+    if precision == "bfloat16" and not fast:
+        log.warning("--precision bfloat16 on a CPU without a fast bfloat16 path (%s): it will run slower "
+                    "than float32; --precision auto picks float32 here", why)
+        return precision, f"requested; {why}: slower than float32 here"
+    return precision, f"requested ({why})"

@@ -136,3 +136,38 @@ def test_released_ggcnn_scores_the_same_in_bfloat16(converted_ggcnn: Path, real_
         assert res[p]["precision"] == p
     for key in ("accuracy", "accuracy_topn"):
         assert abs(res["float32"][key] - res["bfloat16"][key]) * 20 <= 1, (key, res)
+
+
+def _cpu(monkeypatch, flags: str | None, env: dict[str, str] | None = None) -> None:
+    from hrg_jax import machine
+
+    monkeypatch.setattr(machine, "_cpuinfo", lambda: ("Test CPU", None if flags is None else frozenset(flags.split())))
+    for k in ("XLA_FLAGS", "ONEDNN_MAX_CPU_ISA"):
+        monkeypatch.delenv(k, raising=False)
+    for k, v in (env or {}).items():
+        monkeypatch.setenv(k, v)
+
+
+def test_precision_auto_follows_the_cpu_and_its_caps(monkeypatch, caplog) -> None:
+    from hrg_jax.runtime import resolve_precision
+
+    amx = "avx2 avx512f avx512_bf16 amx_bf16 amx_tile"
+    _cpu(monkeypatch, amx)
+    assert resolve_precision("auto") == ("bfloat16", "auto: Test CPU has AMX and AVX512-BF16")
+    _cpu(monkeypatch, amx, {"XLA_FLAGS": "--xla_cpu_max_isa=AVX2"})
+    chosen, why = resolve_precision("auto")
+    assert chosen == "float32" and "--xla_cpu_max_isa=AVX2" in why
+    _cpu(monkeypatch, amx, {"ONEDNN_MAX_CPU_ISA": "AVX2"})
+    assert resolve_precision("auto")[0] == "float32"
+    _cpu(monkeypatch, amx, {"XLA_FLAGS": "--xla_cpu_max_isa=AMX"})
+    assert resolve_precision("auto")[0] == "bfloat16"
+    _cpu(monkeypatch, "avx2 fma")
+    assert resolve_precision("auto")[0] == "float32"
+    with caplog.at_level("WARNING", logger="hrg_jax"):
+        assert resolve_precision("bfloat16")[0] == "bfloat16"
+    assert "will run slower than float32" in caplog.text
+    _cpu(monkeypatch, None)
+    assert resolve_precision("auto") == ("float32", "auto: Test CPU: CPU flags unknown (bfloat16 would run slower "
+                                                    "than float32)")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        resolve_precision("float16")

@@ -15,6 +15,7 @@ from hrg_jax import grasp as hgrasp
 from hrg_jax import models
 from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.evaluate import load_model
+from hrg_jax.runtime import resolve_precision
 from hrg_jax.predict import core, exported
 from hrg_jax.predict.exported import Grasp
 
@@ -54,18 +55,21 @@ class GraspPredictor:
 
     @classmethod
     def load(cls, directory: str | Path, *, checkpoint: str = "final", image_size: int | None = None,
-             crop_size: int | None = None, precision: str = "float32", **kwargs: Any) -> GraspPredictor:
+             crop_size: int | None = None, precision: str = "auto", **kwargs: Any) -> GraspPredictor:
         """From an exported/converted model directory or a training workdir (hrg_jax.evaluate.load_model).
 
         precision "bfloat16" runs the network in bfloat16 (weights stored in float32 are cast
-        once): several times faster on CPUs with AMX, with the accuracy in docs/PERFORMANCE.md.
+        once): several times faster on CPUs with AMX, with the accuracy in docs/PERFORMANCE.md;
+        "auto" (the default) picks it where the CPU has a fast bfloat16 path, else float32
+        (hrg_jax.runtime.resolve_precision; the choice and reason are in ``spec``).
         """
+        precision, reason = resolve_precision(precision)
         spec, module, variables, cfg = load_model(directory, checkpoint)
         protocol = protocol_from(spec, cfg, image_size=image_size, crop_size=crop_size)
         module, variables = models.inference_model(spec, module, variables, precision, protocol.image_size)
         log.info("predictor %s: %s input, window %s px -> %d px (%s protocol), %s", spec["model"], protocol.input,
                  protocol.crop_size or "shorter side", protocol.image_size, protocol.dataset, precision)
-        return cls(module, variables, {**spec, "precision": precision}, protocol, **kwargs)
+        return cls(module, variables, {**spec, "precision": precision, "precision_reason": reason}, protocol, **kwargs)
 
     def _arrays_fn(self, variables: Any, depth: jax.Array, rgb: jax.Array | None, intr: jax.Array, *,
                    top_k: int, with_maps: bool = False) -> dict[str, jax.Array]:
