@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hrg_jax.data.splits import resolve_split
 from hrg_jax.world.config import kinds_from_spec
 
 # Presets change defaults; flags given on the command line still win.
@@ -32,6 +33,22 @@ PRESETS: dict[str, dict[str, Any]] = {
         "synthetic_height_max": 0.55,
         "eval_every": 4,
     },
+    # Real RGB images: HRG-Net W18-small on the Cornell crops (docs/REAL.md), 45 min on 2 cores.
+    "cornell_rgb": {
+        "model": "hrgnet_w18_small",
+        "dataset": "cornell_crops",
+        "input": "rgb",
+        # 112 px: half the crop's 224 (4x fewer pixels, 4.5x the train steps per second here).
+        "image_size": 112,
+        "width_scale": 75.0,  # the paper's 150 at 224 px, scaled with the input
+        "batch_size": 16,
+        "epochs": 60,
+        "lr": 2e-3,
+        "lr_schedule": "cosine",
+        "weight_decay": 1e-4,
+        "augment": "affine",
+        "eval_every": 5,
+    },
 }
 
 
@@ -40,7 +57,7 @@ class TrainConfig:
     """Everything that defines a training run; saved as config.json in the workdir."""
 
     model: str = "hrgnet_w48"
-    dataset: str = "synthetic"  # synthetic | jacquard | cornell
+    dataset: str = "synthetic"  # synthetic | jacquard | cornell | cornell_crops (real RGB crops)
     data_dir: str | None = None  # None with synthetic: generated and cached under the workdir
     input: str = "d"  # d | rgb | rgbd (channel order depth, R, G, B)
     image_size: int = 224
@@ -50,18 +67,26 @@ class TrainConfig:
     weight_decay: float = 5e-2
     lr_schedule: str = "constant"  # constant (the paper) | cosine (decay to 0 over the run, for short runs)
     loss: str = "mse"  # the paper's loss (§II-B); "smooth_l1" is the authors' code's
+    # Width map = gripper opening in pixels / width_scale (docs/FACTS.md §1: 150 at 224 px); a
+    # smaller scale at a smaller input keeps the map's values, and so its loss, at the paper's size.
+    width_scale: float = 150.0
     layer_fusion: bool = True
     seed: int = 0
     workdir: str = "workdir"
     eval_every: int = 1
-    fold: int = 0  # Cornell: which of the 5 folds is the validation fold
-    split: str = "image"  # Cornell: image | object
+    fold: int = 0  # Cornell, Cornell crops: which of the 5 folds is the validation fold
+    # auto: the dataset's default (Cornell: image; Cornell crops: fixed, a 90/10 split by blocks
+    # of image ids); Cornell: image | object; Cornell crops: fixed | image (5 folds of id blocks).
+    split: str = "auto"
     depth: str = "perfect"  # Jacquard: perfect | stereo
     crop: str = "center"  # center | label_center (leaks label positions; flagged in results)
     # Input window in source pixels; 0: the dataset's published protocol (Cornell: image_size px at
     # native resolution; Jacquard and built-in data: the whole image), else that window, resized.
     crop_size: int = 0
     skip_bad: bool = False  # skip unreadable samples and lines (counted, named in the log and workdir)
+    # Training augmentation: quarter_zoom (quarter turns and a zoom, the public code's) | affine
+    # (any rotation, a mirror, scale, shift and colour; for real RGB crops, docs/DATA.md).
+    augment: str = "quarter_zoom"
     synthetic_num: int = 2000
     synthetic_size: int = 224
     synthetic_objects: int = 5
@@ -87,8 +112,9 @@ class TrainConfig:
 
     def validate(self) -> "TrainConfig":
         """Fail early, naming the bad value."""
-        choices = {"dataset": ("synthetic", "jacquard", "cornell"), "input": ("d", "rgb", "rgbd"),
-                   "loss": ("mse", "smooth_l1"), "split": ("image", "object"),
+        choices = {"dataset": ("synthetic", "jacquard", "cornell", "cornell_crops"), "input": ("d", "rgb", "rgbd"),
+                   "loss": ("mse", "smooth_l1"), "split": ("auto", "image", "object", "fixed"),
+                   "augment": ("quarter_zoom", "affine"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
                    "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine"),
                    "synthetic_depth": ("noisy", "perfect")}
@@ -97,7 +123,10 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')}: {getattr(self, name)!r} is not one of {allowed}")
         if self.dataset != "synthetic" and not self.data_dir:
             raise ValueError(f"--dataset {self.dataset} needs --data-dir")
-        for name in ("image_size", "batch_size", "epochs", "eval_every", "keep"):
+        resolve_split(self.dataset, self.split)  # raises naming the splits the dataset has
+        if self.dataset == "cornell_crops" and self.input != "rgb":
+            raise ValueError(f"--dataset cornell_crops holds RGB images only: use --input rgb (got {self.input!r})")
+        for name in ("image_size", "batch_size", "epochs", "eval_every", "keep", "width_scale"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if not 0 < self.synthetic_height_min < self.synthetic_height_max:
@@ -140,7 +169,7 @@ def _flag(name: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     """Command-line flags for every TrainConfig field (defaults resolved after the preset)."""
     ap = argparse.ArgumentParser(description="Train a grasp network (hrg-jax).")
-    ap.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named defaults: paper, quick")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named defaults: " + ", ".join(sorted(PRESETS)))
     for f in dataclasses.fields(TrainConfig):
         if f.name in ("preset", "model_overrides", "layer_fusion", "skip_bad"):
             continue

@@ -20,11 +20,12 @@ import numpy as np
 
 from hrg_jax import models
 from hrg_jax.config import TrainConfig, load_config
+from hrg_jax.data import KINDS, SPLITS, resolve_split
 from hrg_jax.data.preprocess import matched_crop_size, protocol_crop_size
-from hrg_jax.grasp import decode_batch
+from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import make_split_loader
-from hrg_jax.runtime import enable_onednn
+from hrg_jax.runtime import PRECISION_CHOICES, enable_onednn, resolve_precision
 from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
 
 
@@ -58,18 +59,19 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
     if jax.tree_util.tree_leaves(tree.get("batch_stats", {})):
         variables["batch_stats"] = tree["batch_stats"]
     spec = {"model": cfg.model, "input_channels": channels, "input": cfg.input,
-            "overrides": cfg.model_kwargs(), "step": int(step), "source": f"{sub} checkpoint"}
+            "overrides": cfg.model_kwargs(), "width_scale": cfg.width_scale, "step": int(step),
+            "source": f"{sub} checkpoint"}
     if (path / "model.json").is_file():  # the run's recorded input protocol and pixel scale
         spec["preprocess"] = models.read_spec(path).get("preprocess")
     return spec, module, variables, cfg
 
 
-def make_predict(module: Any, top_n: int) -> Any:
+def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE) -> Any:
     """Jitted `(variables, images) -> (outputs, decoded)` in evaluation mode."""
 
     def predict(variables: Any, images: jax.Array) -> tuple[dict[str, jax.Array], Any]:
         out = module.apply(variables, images, train=False)
-        return out, decode_batch(out, max_grasps=top_n)
+        return out, decode_batch(out, max_grasps=top_n, width_scale=width_scale)
 
     return jax.jit(predict)
 
@@ -87,9 +89,9 @@ def ms_per_image(predict: Any, variables: Any, shape: tuple[int, ...], repeats: 
 
 
 def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size: int,
-             keep_examples: int = 0) -> dict[str, Any]:
+             keep_examples: int = 0, width_scale: float = WIDTH_SCALE) -> dict[str, Any]:
     """Accuracy over a loader; optionally keeps the first examples for figures."""
-    predict = make_predict(module, top_n)
+    predict = make_predict(module, top_n, width_scale)
     placement = Placement.create(1)
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
     top1, topn, n = 0, 0, 0
@@ -115,11 +117,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         return run_folds(args)
     spec, module, variables, cfg = load_model(args.path, args.checkpoint)
     cfg = _eval_config(cfg, spec, args)
-    module, variables = models.inference_model(spec, module, variables, args.precision, cfg.image_size)
+    precision, precision_reason = resolve_precision(args.precision)
+    module, variables = models.inference_model(spec, module, variables, precision, cfg.image_size)
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
-    res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures)
+    width_scale = float(spec.get("width_scale", WIDTH_SCALE))  # the model's own width normalisation
+    res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures,
+                   width_scale=width_scale)
     channels = int(spec["input_channels"])
-    ms = ms_per_image(make_predict(module, args.top_n), variables, (cfg.image_size, cfg.image_size, channels))
+    ms = ms_per_image(make_predict(module, args.top_n, width_scale), variables, (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or args.path)
     out_dir.mkdir(parents=True, exist_ok=True)
     bad = write_bad_log(out_dir, loader)
@@ -128,7 +133,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
         "n_images": res["n_images"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
         "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
-        "precision": args.precision,
+        "precision": precision, "precision_reason": precision_reason,
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
         "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
         "crop_size": protocol_crop_size(cfg.dataset, cfg.image_size, cfg.crop_size or None),
@@ -136,8 +141,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     if n_bad:
         results["bad_samples"] = bad
-    if cfg.dataset == "cornell":
-        results.update(cornell_split=cfg.split, fold=cfg.fold)
+    if cfg.dataset in SPLITS:
+        results.update(cornell_split=resolve_split(cfg.dataset, cfg.split), fold=cfg.fold)
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     if args.figures:
         from hrg_jax.figures import save_figures
@@ -192,6 +197,8 @@ def _eval_config(cfg: TrainConfig | None, spec: dict[str, Any], args: argparse.N
             changes["crop_size"] = matched
     if args.cornell_split is not None:
         changes["split"] = args.cornell_split
+    elif dataset != base.dataset:
+        changes["split"] = "auto"  # the training data's split names need not exist on the new data
     if cfg is None and "dataset" not in changes:
         changes["dataset"] = "synthetic"
     return dataclasses.replace(base, **changes).validate()
@@ -203,11 +210,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("path", nargs="?", help="training workdir or exported/converted model directory")
     ap.add_argument("--checkpoint", choices=("final", "latest", "best"), default="final")
     ap.add_argument("--split", choices=("val", "train", "all"), default="val")
-    ap.add_argument("--dataset", choices=("synthetic", "jacquard", "cornell"), default=None)
+    ap.add_argument("--dataset", choices=KINDS, default=None)
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--image-size", type=int, default=None)
     ap.add_argument("--fold", type=int, default=None)
-    ap.add_argument("--cornell-split", choices=("image", "object"), default=None)
+    ap.add_argument("--cornell-split", choices=("image", "object", "fixed"), default=None,
+                    help="Cornell: image | object folds; Cornell crops: fixed (90/10) | image (5 folds)")
     ap.add_argument("--depth", choices=("perfect", "stereo"), default=None)
     ap.add_argument("--crop", choices=("center", "label_center"), default=None,
                     help="center (default) or label_center, the public code's crop on the labels' mean "
@@ -218,8 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--skip-bad", action="store_true",
                     help="skip bad samples and lines (count in results.json, list in bad_samples.json); "
                          "without it a bad file stops the evaluation at start")
-    ap.add_argument("--precision", choices=tuple(models.PRECISIONS), default="float32",
-                    help="network compute dtype (bfloat16: faster on CPUs with AMX; docs/PERFORMANCE.md)")
+    ap.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
+                    help="network compute dtype; auto: bfloat16 where the CPU has AMX or AVX512-BF16, else "
+                         "float32 (docs/PERFORMANCE.md)")
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")
@@ -233,6 +242,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = build_parser().parse_args(argv)
     if not args.path and not args.folds:
         build_parser().error("give a model directory or --folds")
-    if args.precision == "bfloat16":
+    if resolve_precision(args.precision)[0] == "bfloat16":
         enable_onednn()  # before the first jax computation
     return run(args)

@@ -37,7 +37,7 @@ def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:
         depth = "stereo" if cfg.synthetic_depth == "noisy" else "perfect"
     return build_dataset(kind, data_dir, input_mode=cfg.input, output_size=cfg.image_size, depth=depth,
                          crop=cfg.crop, crop_size=cfg.crop_size or None, split=cfg.split, fold=cfg.fold,
-                         seed=cfg.seed, skip_bad=cfg.skip_bad)
+                         seed=cfg.seed, skip_bad=cfg.skip_bad, augment=cfg.augment)
 
 
 def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:
@@ -45,9 +45,9 @@ def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:
     train_ds, val_ds = make_datasets(cfg, workdir)
     log.info("train: %d samples, validation: %d samples (%s)", len(train_ds), len(val_ds), train_ds.meta)
     train = Loader(train_ds, cfg.batch_size, seed=cfg.seed, train=True, num_workers=cfg.num_workers,
-                   max_grasps=cfg.max_grasps)
+                   max_grasps=cfg.max_grasps, width_scale=cfg.width_scale)
     val = Loader(val_ds, cfg.batch_size, seed=cfg.seed, train=False, num_workers=cfg.num_workers,
-                 drop_last=False, max_grasps=cfg.max_grasps)
+                 drop_last=False, max_grasps=cfg.max_grasps, width_scale=cfg.width_scale)
     return train, val
 
 
@@ -60,7 +60,7 @@ def make_split_loader(cfg: TrainConfig, workdir: Path, split: str, batch_size: i
         val_ds.indices = np.concatenate([train_ds.indices, val_ds.indices])
     ds = {"val": val_ds, "train": train_ds, "all": val_ds}[split]
     return Loader(ds, batch_size, seed=cfg.seed, train=False, num_workers=cfg.num_workers, drop_last=False,
-                  max_grasps=cfg.max_grasps)
+                  max_grasps=cfg.max_grasps, width_scale=cfg.width_scale)
 
 
 def training_pixel_scale(loader: Loader) -> float | None:

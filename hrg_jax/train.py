@@ -35,7 +35,7 @@ from hrg_jax.checkpoint import RunCheckpoints
 from hrg_jax.config import TrainConfig, parse_args
 from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import preprocess_spec
-from hrg_jax.grasp import decode_batch
+from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import make_loaders, training_pixel_scale
 
@@ -109,12 +109,12 @@ def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str) ->
     return step
 
 
-def make_eval_step(module: Any, loss: str, top_n: int) -> Callable:
+def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDTH_SCALE) -> Callable:
     """The pure evaluation step: losses and per-image top-1 / top-n correctness."""
 
     def step(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
         out = module.apply(variables, batch["image"], train=False)
-        dec = decode_batch(out, max_grasps=top_n)
+        dec = decode_batch(out, max_grasps=top_n, width_scale=width_scale)
         gt, gv = batch["grasps"], batch["grasps_valid"]
         top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)
         topn = grasp_correct(dec.rects, dec.valid, gt, gv)
@@ -372,7 +372,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     step_fn = jax.jit(make_train_step(module, tx, cfg.loss), donate_argnums=0,
                       in_shardings=(placement.replicated, placement.batch),
                       out_shardings=(placement.replicated, placement.replicated))
-    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n),  # replicated out: every process reads it
+    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale),  # replicated out: every process reads it
                       in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
     history: list[float] = list(meta["history"])
     step = int(meta["step"])
@@ -505,7 +505,7 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per
         variables["batch_stats"] = state.batch_stats
     variables = jax.device_get(variables)
     models.save(workdir, cfg.model, models.INPUT_CHANNELS[cfg.input], variables, input_mode=cfg.input,
-                overrides=cfg.model_kwargs(),
+                overrides=cfg.model_kwargs(), width_scale=cfg.width_scale,
                 extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
                        "image_size": cfg.image_size, "crop": cfg.crop,
                        "preprocess": preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop,

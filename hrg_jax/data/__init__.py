@@ -1,4 +1,4 @@
-"""Datasets for hrg-jax: Jacquard, Cornell and the built-in synthetic set, one loader for all.
+"""Datasets for hrg-jax: Jacquard, Cornell, Cornell RGB crops and the built-in synthetic set, one loader for all.
 
 Entry points: ``build_dataset`` (what training calls) and ``Loader``; CLIs
 ``hrg_jax.data.synthetic``, ``hrg_jax.data.cornell_depth`` and ``hrg_jax.data.inspect``.
@@ -11,23 +11,27 @@ import numpy as np
 
 from hrg_jax.data.base import DatasetError, RawSample
 from hrg_jax.data.cornell import CornellSource, cornell_folds
+from hrg_jax.data.cornell_crops import CornellCropsSource, crop_splits
 from hrg_jax.data.dataset import GraspDataset
 from hrg_jax.data.jacquard import JacquardSource, split_by_object
 from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import input_channels, normalise_depth, normalise_rgb, protocol_crop_size
 from hrg_jax.data.scan import drop, scan_indices
+from hrg_jax.data.splits import SPLITS, resolve_split
 
-KINDS = ("synthetic", "jacquard", "cornell")
-__all__ = ["DatasetError", "RawSample", "CornellSource", "JacquardSource", "GraspDataset", "Loader",
+KINDS = ("synthetic", "jacquard", "cornell", "cornell_crops")
+__all__ = ["DatasetError", "RawSample", "CornellSource", "CornellCropsSource", "JacquardSource", "GraspDataset", "Loader",
            "build_dataset", "open_source", "cornell_folds", "split_by_object", "input_channels",
-           "normalise_depth", "normalise_rgb", "KINDS"]
+           "normalise_depth", "normalise_rgb", "resolve_split", "KINDS", "SPLITS"]
 
 
 def open_source(kind: str, data_dir: str | Path | None, *, depth: str = "perfect",
-                skip_bad: bool = False) -> JacquardSource | CornellSource:
+                skip_bad: bool = False) -> JacquardSource | CornellSource | CornellCropsSource:
     """A dataset reader; ``synthetic`` reads a generated set (hrg_jax.data.synthetic, Jacquard format)."""
     if kind == "cornell":
         return CornellSource(_need(data_dir, kind), skip_bad)
+    if kind == "cornell_crops":
+        return CornellCropsSource(_need(data_dir, kind), skip_bad)
     if kind in ("jacquard", "synthetic"):
         return JacquardSource(_need(data_dir, kind), depth, skip_bad)
     raise ValueError(f"dataset kind must be one of {KINDS}, got {kind!r}")
@@ -44,22 +48,31 @@ def _need(data_dir: str | Path | None, kind: str) -> Path:
 
 def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *, input_mode: str = "rgbd",
                   output_size: int = 224, depth: str = "perfect", crop: str = "center",
-                  crop_size: int | None = None, split: str = "image", fold: int = 0, n_folds: int = 5,
-                  seed: int = 0, skip_bad: bool = False, zoom_range: tuple[float, float] = (0.5, 1.0), scan: bool = True) -> tuple[GraspDataset, GraspDataset]:
+                  crop_size: int | None = None, split: str = "auto", fold: int = 0, n_folds: int = 5,
+                  seed: int = 0, skip_bad: bool = False, zoom_range: tuple[float, float] = (0.5, 1.0),
+                  augment: str = "quarter_zoom", scan: bool = True) -> tuple[GraspDataset, GraspDataset]:
     """(train, validation) datasets with the published split and input protocol (docs/DATA.md).
 
     Jacquard / synthetic: 90/10 by sorted object folder, the whole image resized to
     ``output_size``. Cornell: fold ``fold`` of ``n_folds``-fold cross-validation, ``split`` =
     ``image`` or ``object``, seeded by ``seed``, a window of ``output_size`` px at native
     resolution, centred on the image (``crop='label_center'``: on the labels, which leaks).
-    ``crop_size`` > 0 takes that window instead, resized to ``output_size``. ``scan``: check every
+    Cornell crops (RGB only): blocks of consecutive image ids, ``split`` = ``fixed`` (90/10) or
+    ``image`` (fold ``fold`` of ``n_folds``, seeded), the whole crop resized. ``split='auto'``:
+    the dataset's first split of SPLITS (Cornell image-wise, crops fixed). ``crop_size`` > 0 takes that window instead, resized to ``output_size``. ``scan``: check every
     sample's files first (hrg_jax.data.scan): bad ones raise, or are dropped under ``skip_bad``.
     """
+    split = resolve_split(kind, split)
+    if kind == "cornell_crops" and input_mode != "rgb":
+        raise ValueError(f"--dataset cornell_crops holds RGB images only: use --input rgb (got {input_mode!r})")
     src = open_source(kind, data_dir, depth=depth, skip_bad=skip_bad)
     meta = {"dataset": kind, "data_dir": str(getattr(src, "root", data_dir))}
     if kind == "cornell":
         train_idx, val_idx = cornell_folds(src, n_folds, split, seed)[fold]
         meta.update(split=f"{split}-wise", fold=fold, n_folds=n_folds)
+    elif kind == "cornell_crops":
+        train_idx, val_idx = crop_splits(src.ids, split, fold, n_folds, seed)
+        meta.update(split=f"{split} blocks of consecutive image ids", fold=fold, n_folds=n_folds)
     else:
         train_idx, val_idx = split_by_object(src.objects)
         meta.update(split="object folders 90/10", depth=depth)
@@ -68,6 +81,6 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
         train_idx, val_idx = drop(train_idx, bad), drop(val_idx, bad)
     crop_size = protocol_crop_size(kind, output_size, crop_size)
     common = dict(output_size=output_size, input_mode=input_mode, crop=crop, crop_size=crop_size,
-                  zoom_range=zoom_range)
+                  zoom_range=zoom_range, augment=augment)
     return (GraspDataset(src, train_idx, meta=dict(meta), **common),
             GraspDataset(src, val_idx, meta=dict(meta), **common))

@@ -1,4 +1,6 @@
-"""Seeded geometric augmentation (docs/FACTS.md §4): rotations by k*90 deg and zoom about the centre.
+"""Seeded augmentation: the public code's policy (docs/FACTS.md §4: rotations by k*90 deg and a
+zoom about the centre) and the "affine" policy for real RGB crops (any rotation, a mirror,
+scale, shift and colour; docs/DATA.md).
 
 Every draw comes from a ``np.random.Generator`` the loader builds from (seed, epoch, sample
 index), never from global state. Images and rectangles go through the same transform, and
@@ -14,12 +16,57 @@ import cv2
 import numpy as np
 
 
+POLICIES: tuple[str, ...] = ("quarter_zoom", "affine")
+
+
 @dataclass(frozen=True)
 class Augmentation:
-    """One sample's transform: ``k_rot`` quarter turns counter-clockwise and a zoom factor."""
+    """One sample's transform: ``k_rot`` quarter turns counter-clockwise and a zoom factor of the
+    source window; then, in the resized window (the "affine" policy), a left-right mirror, a
+    rotation by ``angle`` (radians, counter-clockwise as displayed) and a ``scale`` about the
+    centre, a ``shift`` (rows, cols in output pixels) and a colour change of RGB."""
 
     k_rot: int = 0
     zoom: float = 1.0
+    flip: bool = False
+    angle: float = 0.0
+    scale: float = 1.0
+    shift: tuple[float, float] = (0.0, 0.0)
+    colour: "ColourJitter | None" = None
+
+    @property
+    def is_affine(self) -> bool:
+        """Whether the output-grid transform differs from the identity."""
+        return self.flip or self.angle != 0.0 or self.scale != 1.0 or self.shift != (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ColourJitter:
+    """A colour change of an RGB image (values 0-255): contrast and saturation about the image's
+    own mean and grey, per-channel gains (white balance), brightness, and Gaussian pixel noise
+    drawn from ``noise_seed``."""
+
+    contrast: float = 1.0
+    saturation: float = 1.0
+    gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    brightness: float = 0.0
+    noise: float = 0.0
+    noise_seed: int = 0
+
+
+@dataclass(frozen=True)
+class AffineRanges:
+    """Ranges of the "affine" policy. The Cornell crops are real views at one camera height,
+    already rotated by a random angle and shifted (docs/DATA.md): any rotation, a mirror, a
+    mild scale and shift, and the colour of other lights and cameras."""
+
+    scale: tuple[float, float] = (0.9, 1.1)
+    shift: float = 0.08            # of the output size, each axis
+    contrast: tuple[float, float] = (0.7, 1.3)
+    saturation: tuple[float, float] = (0.6, 1.4)
+    gain: tuple[float, float] = (0.9, 1.1)
+    brightness: tuple[float, float] = (-25.0, 25.0)
+    noise: tuple[float, float] = (0.0, 4.0)
 
 
 IDENTITY = Augmentation()
@@ -31,6 +78,64 @@ def sample_augmentation(rng: np.random.Generator, zoom_range: tuple[float, float
     k = int(rng.integers(0, 4)) if rotate else 0
     zoom = float(rng.uniform(*zoom_range)) if zoom_range[0] < zoom_range[1] else float(zoom_range[0])
     return Augmentation(k, zoom)
+
+
+def sample_affine(rng: np.random.Generator, size: int, ranges: AffineRanges = AffineRanges()) -> Augmentation:
+    """Draw the "affine" policy's transform for an output of ``size`` px."""
+    flip = bool(rng.integers(0, 2))
+    angle = float(rng.uniform(-np.pi, np.pi))
+    scale = float(rng.uniform(*ranges.scale))
+    shift = tuple(float(v) for v in rng.uniform(-ranges.shift, ranges.shift, 2) * size)
+    colour = ColourJitter(float(rng.uniform(*ranges.contrast)), float(rng.uniform(*ranges.saturation)),
+                          tuple(float(v) for v in rng.uniform(*ranges.gain, 3)),
+                          float(rng.uniform(*ranges.brightness)), float(rng.uniform(*ranges.noise)),
+                          int(rng.integers(0, 2**31 - 1)))
+    return Augmentation(flip=flip, angle=angle, scale=scale, shift=shift, colour=colour)
+
+
+def output_affine(aug: Augmentation, size: int) -> np.ndarray:
+    """The 2x3 matrix (cv2.warpAffine's, pixel-index (col, row) coordinates) of ``aug``'s mirror,
+    rotation, scale and shift of a ``size`` px image."""
+    c = (size - 1) / 2.0
+    flip = np.array([[-1.0, 0.0, size - 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) if aug.flip else np.eye(3)
+    rot = np.vstack([cv2.getRotationMatrix2D((c, c), float(np.degrees(aug.angle)), aug.scale), [0.0, 0.0, 1.0]])
+    m = rot @ flip
+    m[0, 2] += aug.shift[1]
+    m[1, 2] += aug.shift[0]
+    return m[:2]
+
+
+def warp_image(img: np.ndarray, aug: Augmentation) -> np.ndarray:
+    """``img`` [S,S,...] under ``output_affine`` (bilinear, edges repeated like the crops' own padding)."""
+    size = img.shape[0]
+    out = cv2.warpAffine(np.ascontiguousarray(img), output_affine(aug, size), (size, size),
+                         flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(img.shape)
+
+
+def warp_rects(rects: np.ndarray, aug: Augmentation, size: int) -> np.ndarray:
+    """Rectangles [G,5] after ``warp_image``: centres moved, angle mirrored then turned, sizes scaled."""
+    r = np.array(rects, np.float64, copy=True).reshape(-1, 5)
+    m = output_affine(aug, size)
+    x, y = r[:, 1].copy(), r[:, 0].copy()
+    r[:, 1] = m[0, 0] * x + m[0, 1] * y + m[0, 2]
+    r[:, 0] = m[1, 0] * x + m[1, 1] * y + m[1, 2]
+    angle = -r[:, 2] if aug.flip else r[:, 2]  # a mirror reverses the angle; the turn adds to it
+    r[:, 2] = (angle + aug.angle + np.pi / 2) % np.pi - np.pi / 2
+    r[:, 3:5] *= aug.scale
+    return r.astype(np.float32)
+
+
+def jitter_colour(rgb: np.ndarray, jit: ColourJitter) -> np.ndarray:
+    """An RGB image [H,W,3] (0-255) with ``jit``'s colour change, float32 clipped to 0-255."""
+    x = np.asarray(rgb, np.float32)
+    grey = x @ np.array([0.299, 0.587, 0.114], np.float32)
+    x = grey[..., None] + jit.saturation * (x - grey[..., None])
+    x = (x - grey.mean()) * jit.contrast + grey.mean() + jit.brightness
+    x = x * np.asarray(jit.gains, np.float32)
+    if jit.noise > 0:
+        x = x + np.random.default_rng(jit.noise_seed).normal(0.0, jit.noise, x.shape).astype(np.float32)
+    return np.clip(x, 0.0, 255.0)
 
 
 def zoom_window(window: tuple[int, int, int], zoom: float) -> tuple[int, int, int]:

@@ -61,6 +61,18 @@ def skip_or_raise(err: DatasetError, skip_bad: bool, bad: BadLog | None) -> None
         bad.add(err)
 
 
+def parse_numbers(path: Path, line: str, lineno: int, count: int, layout: str, sep: str | None = None) -> list[float]:
+    """The ``count`` numbers of a label line (fields split by ``sep``, else whitespace), or a
+    DatasetError naming the file, the line and the expected ``layout``."""
+    fields = line.strip().split(sep)
+    if len(fields) != count:
+        raise DatasetError(path, f"{len(fields)} fields, expected {count} ({layout})", lineno)
+    try:
+        return [float(f) for f in fields]
+    except ValueError:
+        raise DatasetError(path, f"non-numeric field in {line.strip()!r}, expected {count} numbers", lineno) from None
+
+
 def read_rgb(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     """RGB uint8 [H,W,3] from an image file, or DatasetError naming the file."""
     if not Path(path).is_file():

@@ -6,7 +6,7 @@ from typing import Protocol
 
 import numpy as np
 
-from hrg_jax.data.augment import IDENTITY, Augmentation, sample_augmentation
+from hrg_jax.data.augment import IDENTITY, POLICIES, Augmentation, sample_affine, sample_augmentation
 from hrg_jax.data.base import BadLog, RawSample
 from hrg_jax.data.preprocess import crop_window, input_channels, prepare, warn_label_crop
 
@@ -38,14 +38,17 @@ class GraspDataset:
     crop_size: int | None = None
     zoom_range: tuple[float, float] = (0.5, 1.0)
     rotate: bool = True
+    augment: str = "quarter_zoom"  # quarter_zoom (the public code's) | affine (real RGB crops)
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         """Validate options and record the crop (and whether it leaks labels) in ``meta``."""
         self.indices = np.asarray(self.indices, dtype=np.int64)
         self.channels = input_channels(self.input_mode)
+        if self.augment not in POLICIES:
+            raise ValueError(f"augment must be one of {POLICIES}, got {self.augment!r}")
         self.meta.update(crop=self.crop, crop_size=self.crop_size, label_leak=warn_label_crop(self.crop),
-                         input_mode=self.input_mode, output_size=self.output_size)
+                         input_mode=self.input_mode, output_size=self.output_size, augment=self.augment)
 
     def __len__(self) -> int:
         """Number of samples in this split."""
@@ -53,7 +56,11 @@ class GraspDataset:
 
     def augmentation(self, rng: np.random.Generator | None) -> Augmentation:
         """The sample's transform: identity without an rng (evaluation)."""
-        return IDENTITY if rng is None else sample_augmentation(rng, self.zoom_range, self.rotate)
+        if rng is None:
+            return IDENTITY
+        if self.augment == "affine":
+            return sample_affine(rng, self.output_size)
+        return sample_augmentation(rng, self.zoom_range, self.rotate)
 
     def example(self, pos: int, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Input [S,S,C] and rectangles [G,5] (output pixels) of the ``pos``-th sample."""

@@ -1,4 +1,4 @@
-"""Dataset check: ``python -m hrg_jax.data.inspect DATA_DIR --dataset {jacquard,cornell}``.
+"""Dataset check: ``python -m hrg_jax.data.inspect DATA_DIR --dataset {jacquard,cornell,cornell_crops}``.
 
 Loads every sample (bad files and lines are all listed; the exit status is 1 when there are
 any, unless ``--skip-bad``), summarises sizes, depth
@@ -50,21 +50,23 @@ def inspect_dataset(data_dir: str | Path, dataset: str = "jacquard", *, depth: s
     """Summary dict: n_samples, n_grasps, n_bad, bad, sizes, depth range, roundtrip_accuracy."""
     src = open_source(dataset, data_dir, depth=depth, skip_bad=True)
     crop_size = protocol_crop_size(dataset, size, crop_size)
+    has_depth = dataset != "cornell_crops"  # the crops are RGB only
     sizes: dict[str, int] = {}
     counts, dmin, dmax, rect_sets, names = [], np.inf, -np.inf, [], []
     for i in range(len(src)):
         try:
-            s = src.load(i)
+            s = src.load(i, depth=has_depth)
         except DatasetError as err:
             src.bad.add(err)
             continue
         key = f"{s.rgb.shape[1]}x{s.rgb.shape[0]}"
         sizes[key] = sizes.get(key, 0) + 1
         counts.append(len(s.grasps))
-        valid = s.depth[np.isfinite(s.depth) & (s.depth > 0)]
+        valid = s.depth[np.isfinite(s.depth) & (s.depth > 0)] if has_depth else np.zeros(0)
         if valid.size:
             dmin, dmax = min(dmin, float(valid.min())), max(dmax, float(valid.max()))
-        _, rects = prepare(s.rgb, s.depth, s.grasps, output_size=size, input_mode="d", crop_size=crop_size)
+        _, rects = prepare(s.rgb, s.depth, s.grasps, output_size=size, input_mode="d" if has_depth else "rgb",
+                           crop_size=crop_size)
         inside = (rects[:, 0] >= 0) & (rects[:, 0] <= size - 1) & (rects[:, 1] >= 0) & (rects[:, 1] <= size - 1)
         rect_sets.append(rects[inside])
         names.append(s.name)
@@ -75,7 +77,7 @@ def inspect_dataset(data_dir: str | Path, dataset: str = "jacquard", *, depth: s
         "grasps_per_sample": {"min": int(np.min(counts)), "mean": float(np.mean(counts)),
                               "max": int(np.max(counts))} if counts else None,
         "n_bad": len(src.bad), "bad": src.bad.summary(), "image_sizes": sizes,
-        "depth_range_m": [dmin, dmax] if counts else None, "resolution": size,
+        "depth_range_m": [dmin, dmax] if counts and has_depth else None, "resolution": size,
         "roundtrip_accuracy": float(ok.mean()) if ok.size else None,
         "roundtrip_failures": [n for n, good in zip(names, ok) if not good][:50],
     }
@@ -85,7 +87,7 @@ def main(argv: list[str] | None = None) -> dict:
     """CLI: print (and optionally write as JSON) the summary of a dataset folder."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_dir", type=Path)
-    ap.add_argument("--dataset", choices=["jacquard", "cornell"], default="jacquard")
+    ap.add_argument("--dataset", choices=["jacquard", "cornell", "cornell_crops"], default="jacquard")
     ap.add_argument("--depth", choices=["perfect", "stereo"], default="perfect")
     ap.add_argument("--size", type=int, default=224, help="training resolution of the round trip")
     ap.add_argument("--crop-size", type=int, default=None)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hrg_jax.data.base import (BadLog, DatasetError, RawSample, check_image_file, read_depth, read_gray, read_rgb,
+from hrg_jax.data.base import (BadLog, DatasetError, RawSample, check_image_file, parse_numbers, read_depth, read_gray, read_rgb,
                                skip_or_raise, write_depth, write_mask, write_rgb)
 
 DEPTH_SUFFIX = {"perfect": "_perfect_depth.tiff", "stereo": "_stereo_depth.tiff"}
@@ -33,14 +33,8 @@ def parse_grasps(path: Path, skip_bad: bool = False, bad: BadLog | None = None) 
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
-        fields = line.strip().split(";")
         try:
-            if len(fields) != 5:
-                raise DatasetError(path, f"{len(fields)} fields, expected 5 (x;y;theta_deg;w;h)", lineno)
-            try:
-                x, y, theta, w, h = (float(f) for f in fields)
-            except ValueError:
-                raise DatasetError(path, f"non-numeric field in {line.strip()!r}, expected 5 numbers", lineno)
+            x, y, theta, w, h = parse_numbers(path, line, lineno, 5, "x;y;theta_deg;w;h", sep=";")
             if not np.all(np.isfinite([x, y, theta, w, h])):
                 raise DatasetError(path, f"NaN or infinite value in {line.strip()!r}", lineno)
             if w <= 0 or h <= 0:

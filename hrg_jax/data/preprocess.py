@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from hrg_jax.data.augment import IDENTITY, Augmentation, crop_resize, rot90_image, rot90_rects, \
-    window_rects, zoom_window
+from hrg_jax.data.augment import IDENTITY, Augmentation, crop_resize, jitter_colour, rot90_image, rot90_rects, \
+    warp_image, warp_rects, window_rects, zoom_window
 
 log = logging.getLogger("hrg_jax.data")
 INPUT_MODES: dict[str, int] = {"d": 1, "rgb": 3, "rgbd": 4}
@@ -60,7 +60,7 @@ def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = No
     """
     if crop_size:
         return int(crop_size)
-    return int(image_size) if dataset == "cornell" else None
+    return int(image_size) if dataset == "cornell" else None  # Cornell crops: the whole crop
 
 
 # Pixel scales of the real datasets at their objects (m per native pixel), so a model trained on
@@ -68,7 +68,8 @@ def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = No
 # Cornell: a plane fitted to the real range images gives a 625-657 px focal length, and the
 # grasp centres lie about 1.0 m from the camera. Jacquard: the jaw sizes of the sample labels
 # cluster at 12.7 px x (1, 2, 3, 4, 6); the 1 cm unit is an assumption (docs/DATA.md).
-REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3}
+# Cornell crops: a 321 px window of a Cornell frame resized to 224 px (docs/DATA.md).
+REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3, "cornell_crops": 1.6e-3 * 321 / 224}
 
 
 def matched_crop_size(dataset: str, image_size: int, m_per_px: float | None) -> int | None:
@@ -122,12 +123,17 @@ def prepare(rgb: np.ndarray | None, depth: np.ndarray | None, rects: np.ndarray,
     input_channels(input_mode)
     src = depth if depth is not None else rgb
     window = zoom_window(crop_window(src.shape[:2], crop, crop_size, rects), aug.zoom)
+    warp = (lambda img: warp_image(img, aug)) if aug.is_affine else (lambda img: img)  # noqa: E731
     chans = []
     if input_mode in ("d", "rgbd"):
-        d = crop_resize(fill_depth_holes(np.asarray(depth, np.float32)), window, output_size)
+        d = warp(crop_resize(fill_depth_holes(np.asarray(depth, np.float32)), window, output_size))
         chans.append(normalise_depth(d)[..., None])
     if input_mode in ("rgb", "rgbd"):
-        chans.append(normalise_rgb(crop_resize(rgb, window, output_size)))
+        c = warp(crop_resize(rgb, window, output_size))
+        chans.append(normalise_rgb(jitter_colour(c, aug.colour) if aug.colour is not None else c))
     image = rot90_image(np.concatenate(chans, axis=-1), aug.k_rot)
-    out_rects = rot90_rects(window_rects(rects, window, output_size), aug.k_rot, output_size)
+    out_rects = window_rects(rects, window, output_size)
+    if aug.is_affine:
+        out_rects = warp_rects(out_rects, aug, output_size)
+    out_rects = rot90_rects(out_rects, aug.k_rot, output_size)
     return image.astype(np.float32, copy=False), out_rects

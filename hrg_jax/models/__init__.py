@@ -38,6 +38,7 @@ def save(
     *,
     input_mode: str,
     overrides: Mapping[str, Any] | None = None,
+    width_scale: float = WIDTH_SCALE,
     extra: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write model.json and the orbax variables of a model to `directory`; returns it."""
@@ -53,7 +54,7 @@ def save(
     if input_mode not in INPUT_CHANNELS or INPUT_CHANNELS[input_mode] != input_channels:
         raise ValueError(f"save: input mode {input_mode!r} does not have {input_channels} channels")
     spec = {"model": name, "input_channels": input_channels, "input": input_mode,
-            "overrides": overrides, "width_scale": WIDTH_SCALE, "source": ""}
+            "overrides": overrides, "width_scale": float(width_scale), "source": ""}
     spec.update(extra or {})
     directory.mkdir(parents=True, exist_ok=True)
     ckpt = ocp.StandardCheckpointer()

@@ -1,4 +1,5 @@
-"""``python -m hrg_jax.predict MODEL --depth d.tiff [--rgb r.png] [--intrinsics fx,fy,cx,cy] --out g.json``.
+"""``python -m hrg_jax.predict MODEL --depth d.tiff [--rgb r.png] [--intrinsics fx,fy,cx,cy] --out g.json``
+(an RGB model: ``--rgb r.png`` alone).
 
 Ranked grasps of one image or a folder of images (JSON, docs/PREDICT.md), optional figures,
 and ``--export DIR``: the whole image-to-grasps function as a jax.export program.
@@ -12,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from hrg_jax.runtime import enable_onednn, resolve_precision
 
 log = logging.getLogger("hrg_jax.predict")
 DEPTH_PATTERN = "*.tif*,*.npy"
@@ -63,10 +66,13 @@ def parse_intrinsics(text: str | None) -> tuple[float, ...] | None:
 
 def save_figure(path: Path, image: np.ndarray, grasps: list, maps: dict[str, np.ndarray], title: str) -> None:
     """Input image with the ranked rectangles (best in red) beside the Q, angle and width maps."""
+    import io
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from PIL import Image
 
     from hrg_jax.figures import plot_maps
     from hrg_jax.grasp import rect_to_corners
@@ -88,8 +94,11 @@ def save_figure(path: Path, image: np.ndarray, grasps: list, maps: dict[str, np.
     plot_maps(axes, maps["map_pos"], maps["map_cos"], maps["map_sin"], maps["map_width"], "Q (network pixels)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=80)
     plt.close(fig)
+    # A 256-colour palette: the same picture at under half the bytes (the angle map is noisy).
+    Image.open(buf).convert("RGB").quantize(256).save(path, optimize=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,9 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--crop-size", type=int, default=None,
                     help="override the recorded window (source px; 0 = the whole image's shorter side)")
     ap.add_argument("--checkpoint", choices=("final", "latest", "best"), default="final")
-    ap.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
-                    help="network compute dtype: bfloat16 is several times faster on CPUs with AMX "
-                         "(accuracy: docs/PERFORMANCE.md)")
+    ap.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto",
+                    help="network compute dtype; auto: bfloat16 where the CPU has AMX or AVX512-BF16 (several "
+                         "times faster there), else float32 (accuracy: docs/PERFORMANCE.md)")
     ap.add_argument("--out", type=Path, help="grasps JSON")
     ap.add_argument("--figure", type=Path, help="PNG (a folder when --depth is a folder)")
     ap.add_argument("--export", type=Path, help="write the image-to-grasps program (jax.export) to this folder")
@@ -125,6 +134,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point (also the ``hrg-predict`` console script)."""
     from tqdm import tqdm
 
+    # The model code (and jax) loads on use: `--help` and bad flags answer at once.
     from hrg_jax.grasp import THRESHOLD
     from hrg_jax.predict.exported import results
     from hrg_jax.predict.predictor import GraspPredictor
@@ -136,21 +146,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         handler.setFormatter(logging.Formatter("[predict] %(message)s"))
         log.addHandler(handler)
         log.setLevel(logging.INFO)
-    if args.depth is None and args.export is None:
-        ap.error("give --depth (images to predict) and/or --export DIR")
+        log.propagate = False  # not again through a root handler that jax's absl logging may install
+    if args.depth is None and args.rgb is None and args.export is None:
+        ap.error("give --depth (or --rgb for an RGB model: images to predict) and/or --export DIR")
     predicting = args.out is not None or args.figure is not None
-    if args.depth is not None and not predicting and args.export is None:
+    if (args.depth or args.rgb) is not None and not predicting and args.export is None:
         ap.error("give --out grasps.json and/or --figure (or --export DIR: the depth image gives its shape)")
-    if args.precision == "bfloat16":
-        from hrg_jax.runtime import enable_onednn
-
+    if resolve_precision(args.precision)[0] == "bfloat16":
         enable_onednn()  # before the first jax computation
     intr = parse_intrinsics(args.intrinsics)
     kw = {} if args.threshold is None else {"threshold": args.threshold}
     pred = GraspPredictor.load(args.model, checkpoint=args.checkpoint, image_size=args.image_size,
                                crop_size=args.crop_size, precision=args.precision, **kw)
-    depths = list_inputs(args.depth, args.pattern) if args.depth else []
-    rgbs = list_inputs(args.rgb, args.rgb_pattern) if args.rgb else [None] * len(depths)
+    if args.depth is None and args.rgb is not None and pred.protocol.needs_depth:
+        ap.error(f"the model reads depth (input {pred.protocol.input!r}): give --depth")
+    rgbs = list_inputs(args.rgb, args.rgb_pattern) if args.rgb else []
+    depths = list_inputs(args.depth, args.pattern) if args.depth else [None] * len(rgbs)
+    rgbs = rgbs or [None] * len(depths)
     if len(rgbs) != len(depths):
         ap.error(f"{len(depths)} depth images but {len(rgbs)} RGB images")
     report: dict[str, Any] = {"model": str(args.model), "model_name": pred.spec["model"],
@@ -159,21 +171,29 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                               "camera_frame": "OpenCV: x right, y down, z forward (metres)",
                               "intrinsics": dict(zip(("fx", "fy", "cx", "cy"), intr)) if intr else None,
                               "images": []}
-    first_shape = read_image(depths[0], "depth", args.depth_scale).shape if depths else None
-    if not predicting:  # --depth only gives the exported program's shape
+    first_shape = None
+    if depths and depths[0] is not None:
+        first_shape = read_image(depths[0], "depth", args.depth_scale).shape
+    elif rgbs:
+        first_shape = read_image(rgbs[0], "rgb").shape[:2]
+    if not predicting:  # the images only give the exported program's shape
         depths, rgbs = [], []
+    folder = (args.depth or args.rgb) is not None and (args.depth or args.rgb).is_dir()
     for i, (dp, rp) in enumerate(tqdm(list(zip(depths, rgbs)), desc="predict", disable=len(depths) < 2)):
-        depth = read_image(dp, "depth", args.depth_scale)
+        depth = read_image(dp, "depth", args.depth_scale) if dp is not None else None
         rgb = read_image(rp, "rgb") if rp is not None else None
         out = pred.arrays(depth, rgb, intr, args.top_k, with_maps=args.figure is not None)
         grasps = results(out, False, intr is not None)
-        report["images"].append({"depth": str(dp), "rgb": str(rp) if rp else None, "shape": list(depth.shape),
+        shape = (depth if depth is not None else rgb).shape[:2]
+        report["images"].append({"depth": str(dp) if dp else None, "rgb": str(rp) if rp else None,
+                                 "shape": list(shape),
                                  "grasps": [{"rank": k, **g.to_dict()} for k, g in enumerate(grasps)]})
         if args.figure is not None:
-            fig = args.figure / f"{dp.stem}.png" if args.depth.is_dir() else args.figure
+            name = dp if dp is not None else rp
+            fig = args.figure / f"{name.stem}.png" if folder else args.figure
             shown = rgb if rgb is not None else np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
             save_figure(fig, shown, grasps, {k: v[0] for k, v in out.items() if k.startswith("map_")},
-                        f"{dp.name}: {len(grasps)} grasps")
+                        f"{name.name}: {len(grasps)} grasps")
     if args.out is not None and depths:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=2) + "\n")
@@ -182,7 +202,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.export is not None:
         shape = tuple(int(v) for v in args.shape.split(",")) if args.shape else first_shape
         if shape is None:
-            ap.error("--export needs --shape H,W or a --depth image to take the shape from")
+            ap.error("--export needs --shape H,W or a --depth (or --rgb) image to take the shape from")
         platforms = tuple(args.platforms.split(",")) if args.platforms else None
         pred.export(args.export, shape[:2], top_k=args.top_k, batch=args.batch, platforms=platforms)
         print(f"[predict] exported image-to-grasps for {shape[0]}x{shape[1]} -> {args.export}", flush=True)

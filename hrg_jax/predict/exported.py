@@ -182,14 +182,30 @@ def describe(directory: str | Path) -> str:
             f"{m['batch'] or 'any'}, top {m['top_k']}, jax {m['jax_version']}")
 
 
+def read_depth_file(path: str) -> np.ndarray:
+    """Depth in metres from .npy (numpy alone) or a float TIFF (needs OpenCV)."""
+    if path.endswith(".npy"):
+        return np.load(path)
+    try:
+        import cv2
+    except ImportError:
+        raise SystemExit(f"{path}: give depth as .npy (reading images needs opencv-python)") from None
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SystemExit(f"{path}: unreadable depth image (expected a float32 TIFF or .npy, metres)")
+    return img
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python loader.py DIR depth.npy``: print the grasps of one depth image (metres)."""
+    """``python loader.py DIR depth.npy|depth.tiff``: print the grasps of one depth image (metres)."""
     import sys
 
     args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 2:
+        raise SystemExit("usage: python loader.py EXPORTED_DIR depth.npy|depth.tiff")
     pred = load(args[0])
     print(describe(args[0]))
-    for g in pred(np.load(args[1])):
+    for g in pred(read_depth_file(args[1])):
         print(json.dumps(g.to_dict()))
 
 
