@@ -1,7 +1,7 @@
 """Ablation grids: arms x input modes x seeds, each a normal resumable training run (paper §III-E).
 
     python -m hrg_jax.ablate --preset cpu --out runs/ablate_cpu
-    python -m hrg_jax.ablate --preset paper10 --dataset jacquard --data-dir /data/jacquard --out runs/p10
+    python -m hrg_jax.ablate --preset paper10 --dataset jacquard --data-dir data/jacquard --out runs/p10
     python -m hrg_jax.ablate --models fcn unet hrgnet_tiny --seeds 0 1 2 --epochs 5 --out runs/mine
     python -m hrg_jax.ablate --preset realism --real cornell=DIR --real jacquard=DIR --out runs/realism
 

@@ -39,9 +39,7 @@ def test_two_arm_grid_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.
 
     # A rerun trains nothing: finished arms are skipped.
     calls: list[str] = []
-    import hrg_jax.train as train_mod
-
-    monkeypatch.setattr(train_mod, "train", lambda cfg, **kw: calls.append(cfg.model))
+    monkeypatch.setattr(ablate, "train", lambda cfg, **kw: calls.append(cfg.model))
     again = ablate.main(_args(out, data) + ["--real", f"jacquard={jacquard_dir}"])
     assert calls == []
     assert [r["accuracy"] for r in again] == [r["accuracy"] for r in rows]
@@ -50,8 +48,8 @@ def test_two_arm_grid_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.
     (Path(rows[1]["workdir"]) / "results.json").unlink()
     monkeypatch.undo()
     seen: list[str] = []
-    real_train = train_mod.train
-    monkeypatch.setattr(train_mod, "train", lambda cfg, **kw: (seen.append(cfg.model), real_train(cfg, **kw))[1])
+    real_train = ablate.train
+    monkeypatch.setattr(ablate, "train", lambda cfg, **kw: (seen.append(cfg.model), real_train(cfg, **kw))[1])
     ablate.main(_args(out, data))
     assert seen == ["fcn"]
 
