@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hrg_jax.data.splits import resolve_split
+from hrg_jax.data.kinds import check_input_mode, resolve_split
 from hrg_jax.world.config import kinds_from_spec
 
 # Presets change defaults; flags given on the command line still win.
@@ -33,7 +33,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "synthetic_height_max": 0.55,
         "eval_every": 4,
     },
-    # Real RGB images: HRG-Net W18-small on the Cornell crops (docs/REAL.md), 45 min on 2 cores.
+    # Real RGB images: HRG-Net W18-small on the Cornell crops (docs/DATA.md, docs/RESULTS.md),
+    # 36 min on the 2-core EPYC.
     "cornell_rgb": {
         "model": "hrgnet_w18_small",
         "dataset": "cornell_crops",
@@ -124,8 +125,7 @@ class TrainConfig:
         if self.dataset != "synthetic" and not self.data_dir:
             raise ValueError(f"--dataset {self.dataset} needs --data-dir")
         resolve_split(self.dataset, self.split)  # raises naming the splits the dataset has
-        if self.dataset == "cornell_crops" and self.input != "rgb":
-            raise ValueError(f"--dataset cornell_crops holds RGB images only: use --input rgb (got {self.input!r})")
+        check_input_mode(self.dataset, self.input)
         for name in ("image_size", "batch_size", "epochs", "eval_every", "keep", "width_scale"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")

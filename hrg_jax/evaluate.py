@@ -25,7 +25,7 @@ from hrg_jax.data.preprocess import matched_crop_size, protocol_crop_size
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import make_split_loader
-from hrg_jax.runtime import PRECISION_CHOICES, enable_onednn, resolve_precision
+from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, enable_onednn, resolve_precision
 from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
 
 
@@ -242,6 +242,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = build_parser().parse_args(argv)
     if not args.path and not args.folds:
         build_parser().error("give a model directory or --folds")
-    if resolve_precision(args.precision)[0] == "bfloat16":
-        enable_onednn()  # before the first jax computation
+    if choose_precision(args.precision)[0] == "bfloat16":
+        enable_onednn()  # before the first jax computation (run() logs the choice)
     return run(args)

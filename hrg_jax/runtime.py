@@ -63,21 +63,29 @@ def setup_cpu_jax(devices: int) -> None:
                                    + f" --xla_force_host_platform_device_count={devices}").strip()
 
 
-def resolve_precision(precision: str) -> tuple[str, str]:
-    """(float32 | bfloat16, the reason) for a requested precision. ``auto``: bfloat16 where the
-    CPU has a fast bfloat16 path (AMX or AVX512-BF16, not capped by XLA_FLAGS or
-    ONEDNN_MAX_CPU_ISA), else float32; an explicit bfloat16 without one logs a warning (on an
-    AVX2-only CPU it made HRG-Net W48 1.5x slower than float32, docs/PERFORMANCE.md)."""
+def choose_precision(precision: str) -> tuple[str, str, bool]:
+    """(float32 | bfloat16, the reason, whether it will run slower than float32) for a requested
+    precision, without logging. ``auto``: bfloat16 where the CPU has a fast bfloat16 path (AMX or
+    AVX512-BF16, not capped by XLA_FLAGS or ONEDNN_MAX_CPU_ISA), else float32 (on the AVX2-only
+    EPYC bfloat16 made HRG-Net W48's forward 1.7x slower, docs/PERFORMANCE.md)."""
     if precision not in PRECISION_CHOICES:
         raise ValueError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
     fast, why = fast_bfloat16()
     if precision == "auto":
         chosen = "bfloat16" if fast else "float32"
-        reason = f"auto: {why}" + ("" if fast else " (bfloat16 would run slower than float32)")
-        log.info("precision %s (%s)", chosen, reason)
-        return chosen, reason
+        return chosen, f"auto: {why}" + ("" if fast else " (bfloat16 would run slower than float32)"), False
     if precision == "bfloat16" and not fast:
+        return precision, f"requested; {why}: slower than float32 here", True
+    return precision, f"requested ({why})", False
+
+
+def resolve_precision(precision: str) -> tuple[str, str]:
+    """``choose_precision``'s (precision, reason), logged: the choice of ``auto``, or a warning
+    for an explicit bfloat16 that will run slower than float32."""
+    chosen, reason, slower = choose_precision(precision)
+    if slower:
         log.warning("--precision bfloat16 on a CPU without a fast bfloat16 path (%s): it will run slower "
-                    "than float32; --precision auto picks float32 here", why)
-        return precision, f"requested; {why}: slower than float32 here"
-    return precision, f"requested ({why})"
+                    "than float32; --precision auto picks float32 here", reason)
+    elif precision == "auto":
+        log.info("precision %s (%s)", chosen, reason)
+    return chosen, reason

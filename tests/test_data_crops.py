@@ -140,12 +140,14 @@ def test_affine_augmentation_moves_labels_with_the_pixels() -> None:
     d = np.array([np.cos(rect[0, 2]), -np.sin(rect[0, 2])])  # (d_col, d_row) of the opening
     p0, p1 = rect[0, [1, 0]] - 12 * d, rect[0, [1, 0]] + 12 * d
     cv2.line(img, tuple(np.round(p0).astype(int)), tuple(np.round(p1).astype(int)), 1.0, 3)
-    for k in range(6):
+    checked = 0
+    for k in range(8):
         aug = sample_affine(np.random.default_rng(k), size)
         out, r = warp_image(img, aug), warp_rects(rect, aug, size)[0]
         row, col = int(round(r[0])), int(round(r[1]))
         if not (2 <= row < size - 2 and 2 <= col < size - 2):
-            continue
+            continue  # the centre left the image: nothing to compare
+        checked += 1
         assert out[row, col] > 0.5
         ys, xs = np.nonzero(out > 0.5)
         cov = np.cov(np.c_[xs, -ys].T)  # principal axis, y up
@@ -153,6 +155,7 @@ def test_affine_augmentation_moves_labels_with_the_pixels() -> None:
         bar = np.arctan2(axis[1], axis[0])
         assert abs(_wrap(np.array(bar - r[2]))) < np.radians(8), (k, aug)
         assert np.isclose(r[3], 24.0 * aug.scale, rtol=1e-5)
+    assert checked >= 6
 
 
 def test_inspect_round_trip_on_real_crops(tmp_path: Path) -> None:

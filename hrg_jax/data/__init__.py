@@ -17,7 +17,7 @@ from hrg_jax.data.jacquard import JacquardSource, split_by_object
 from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import input_channels, normalise_depth, normalise_rgb, protocol_crop_size
 from hrg_jax.data.scan import drop, scan_indices
-from hrg_jax.data.splits import SPLITS, resolve_split
+from hrg_jax.data.kinds import SPLITS, check_input_mode, resolve_split
 
 KINDS = ("synthetic", "jacquard", "cornell", "cornell_crops")
 __all__ = ["DatasetError", "RawSample", "CornellSource", "CornellCropsSource", "JacquardSource", "GraspDataset", "Loader",
@@ -59,12 +59,12 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
     resolution, centred on the image (``crop='label_center'``: on the labels, which leaks).
     Cornell crops (RGB only): blocks of consecutive image ids, ``split`` = ``fixed`` (90/10) or
     ``image`` (fold ``fold`` of ``n_folds``, seeded), the whole crop resized. ``split='auto'``:
-    the dataset's first split of SPLITS (Cornell image-wise, crops fixed). ``crop_size`` > 0 takes that window instead, resized to ``output_size``. ``scan``: check every
+    the dataset's default (hrg_jax.data.kinds.SPLITS). ``crop_size`` > 0 takes that window
+    instead, resized to ``output_size``. ``scan``: check every
     sample's files first (hrg_jax.data.scan): bad ones raise, or are dropped under ``skip_bad``.
     """
     split = resolve_split(kind, split)
-    if kind == "cornell_crops" and input_mode != "rgb":
-        raise ValueError(f"--dataset cornell_crops holds RGB images only: use --input rgb (got {input_mode!r})")
+    check_input_mode(kind, input_mode)
     src = open_source(kind, data_dir, depth=depth, skip_bad=skip_bad)
     meta = {"dataset": kind, "data_dir": str(getattr(src, "root", data_dir))}
     if kind == "cornell":

@@ -106,7 +106,10 @@ def output_affine(aug: Augmentation, size: int) -> np.ndarray:
 
 
 def warp_image(img: np.ndarray, aug: Augmentation) -> np.ndarray:
-    """``img`` [S,S,...] under ``output_affine`` (bilinear, edges repeated like the crops' own padding)."""
+    """``img`` [S,S,...] under ``output_affine`` (bilinear, edges repeated like the crops' own
+    padding); ``img`` itself when ``aug`` moves nothing."""
+    if not aug.is_affine:
+        return img
     size = img.shape[0]
     out = cv2.warpAffine(np.ascontiguousarray(img), output_affine(aug, size), (size, size),
                          flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -115,6 +118,8 @@ def warp_image(img: np.ndarray, aug: Augmentation) -> np.ndarray:
 
 def warp_rects(rects: np.ndarray, aug: Augmentation, size: int) -> np.ndarray:
     """Rectangles [G,5] after ``warp_image``: centres moved, angle mirrored then turned, sizes scaled."""
+    if not aug.is_affine:
+        return rects
     r = np.array(rects, np.float64, copy=True).reshape(-1, 5)
     m = output_affine(aug, size)
     x, y = r[:, 1].copy(), r[:, 0].copy()
@@ -126,8 +131,11 @@ def warp_rects(rects: np.ndarray, aug: Augmentation, size: int) -> np.ndarray:
     return r.astype(np.float32)
 
 
-def jitter_colour(rgb: np.ndarray, jit: ColourJitter) -> np.ndarray:
-    """An RGB image [H,W,3] (0-255) with ``jit``'s colour change, float32 clipped to 0-255."""
+def jitter_colour(rgb: np.ndarray, jit: ColourJitter | None) -> np.ndarray:
+    """An RGB image [H,W,3] (0-255) with ``jit``'s colour change, float32 clipped to 0-255
+    (``rgb`` itself without one)."""
+    if jit is None:
+        return rgb
     x = np.asarray(rgb, np.float32)
     grey = x @ np.array([0.299, 0.587, 0.114], np.float32)
     x = grey[..., None] + jit.saturation * (x - grey[..., None])

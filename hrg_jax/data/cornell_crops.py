@@ -14,7 +14,6 @@ ids (the way the set's own withheld ids are: every NN00-NN09 and NN50-NN59).
 """
 from __future__ import annotations
 
-import logging
 import math
 import re
 from pathlib import Path
@@ -22,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from hrg_jax.data.base import BadLog, DatasetError, RawSample, check_image_file, parse_numbers, read_rgb, skip_or_raise
+from hrg_jax.grasp import wrap_angle
 
-log = logging.getLogger("hrg_jax.data")
 _NAME = re.compile(r"^pcd(\d+)r_preprocessed_(\d+)\.txt$")
 BLOCK = 10          # consecutive image ids per split block
 VAL_BLOCK = 4       # the fixed 90/10 split holds out blocks NN40-NN49 (block % 10 == VAL_BLOCK)
@@ -32,8 +31,7 @@ N_CLASSES = 19      # angle bins of 10 degrees: cls 1 = -90, cls 10 = 0, cls 19 
 
 def class_angle(cls: int) -> float:
     """The rectangle angle (radians, in [-pi/2, pi/2)) of an angle class 1..19."""
-    a = math.radians((cls - 1) * 10.0 - 90.0)
-    return (a + math.pi / 2) % math.pi - math.pi / 2
+    return float(wrap_angle(math.radians((cls - 1) * 10.0 - 90.0)))
 
 
 def parse_crop_rects(path: Path, skip_bad: bool = False, bad: BadLog | None = None) -> np.ndarray:

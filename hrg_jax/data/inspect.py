@@ -18,6 +18,7 @@ import numpy as np
 
 from hrg_jax.data import open_source
 from hrg_jax.data.base import DatasetError
+from hrg_jax.data.kinds import RGB_ONLY
 from hrg_jax.data.preprocess import prepare, protocol_crop_size
 from hrg_jax.grasp import decode_batch, draw_targets
 from hrg_jax.metrics import grasp_correct
@@ -50,7 +51,7 @@ def inspect_dataset(data_dir: str | Path, dataset: str = "jacquard", *, depth: s
     """Summary dict: n_samples, n_grasps, n_bad, bad, sizes, depth range, roundtrip_accuracy."""
     src = open_source(dataset, data_dir, depth=depth, skip_bad=True)
     crop_size = protocol_crop_size(dataset, size, crop_size)
-    has_depth = dataset != "cornell_crops"  # the crops are RGB only
+    has_depth = dataset not in RGB_ONLY
     sizes: dict[str, int] = {}
     counts, dmin, dmax, rect_sets, names = [], np.inf, -np.inf, [], []
     for i in range(len(src)):

@@ -123,17 +123,14 @@ def prepare(rgb: np.ndarray | None, depth: np.ndarray | None, rects: np.ndarray,
     input_channels(input_mode)
     src = depth if depth is not None else rgb
     window = zoom_window(crop_window(src.shape[:2], crop, crop_size, rects), aug.zoom)
-    warp = (lambda img: warp_image(img, aug)) if aug.is_affine else (lambda img: img)  # noqa: E731
     chans = []
     if input_mode in ("d", "rgbd"):
-        d = warp(crop_resize(fill_depth_holes(np.asarray(depth, np.float32)), window, output_size))
+        d = warp_image(crop_resize(fill_depth_holes(np.asarray(depth, np.float32)), window, output_size), aug)
         chans.append(normalise_depth(d)[..., None])
     if input_mode in ("rgb", "rgbd"):
-        c = warp(crop_resize(rgb, window, output_size))
-        chans.append(normalise_rgb(jitter_colour(c, aug.colour) if aug.colour is not None else c))
+        c = warp_image(crop_resize(rgb, window, output_size), aug)
+        chans.append(normalise_rgb(jitter_colour(c, aug.colour)))
     image = rot90_image(np.concatenate(chans, axis=-1), aug.k_rot)
-    out_rects = window_rects(rects, window, output_size)
-    if aug.is_affine:
-        out_rects = warp_rects(out_rects, aug, output_size)
+    out_rects = warp_rects(window_rects(rects, window, output_size), aug, output_size)
     out_rects = rot90_rects(out_rects, aug.k_rot, output_size)
     return image.astype(np.float32, copy=False), out_rects

@@ -1,4 +1,5 @@
-"""Which ``--split`` each dataset takes, and what ``auto`` means for it (docs/DATA.md)."""
+"""What each dataset kind takes: its ``--split`` values (and what ``auto`` means) and its
+input modes (docs/DATA.md)."""
 from __future__ import annotations
 
 # The first split is the dataset's default. Jacquard and the built-in data have one fixed
@@ -7,6 +8,7 @@ SPLITS: dict[str, tuple[str, ...]] = {
     "cornell": ("image", "object"),        # 5 folds, seeded: shuffled images or whole objects
     "cornell_crops": ("fixed", "image"),   # blocks of consecutive image ids: 90/10, or 5 folds
 }
+RGB_ONLY: frozenset[str] = frozenset({"cornell_crops"})  # no depth images in the dataset
 
 
 def resolve_split(kind: str, split: str) -> str:
@@ -19,3 +21,9 @@ def resolve_split(kind: str, split: str) -> str:
     if split not in allowed:
         raise ValueError(f"--dataset {kind} takes --split {' or '.join(allowed)} (or auto), got {split!r}")
     return split
+
+
+def check_input_mode(kind: str, input_mode: str) -> None:
+    """A clear error when a dataset lacks the channels an input mode reads."""
+    if kind in RGB_ONLY and input_mode != "rgb":
+        raise ValueError(f"--dataset {kind} holds RGB images only: use --input rgb (got {input_mode!r})")
