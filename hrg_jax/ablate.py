@@ -4,6 +4,8 @@
     python -m hrg_jax.ablate --preset paper10 --dataset jacquard --data-dir data/jacquard --out runs/p10
     python -m hrg_jax.ablate --models fcn unet hrgnet_tiny --seeds 0 1 2 --epochs 5 --out runs/mine
     python -m hrg_jax.ablate --preset realism --real cornell=DIR --real jacquard=DIR --out runs/realism
+    python -m hrg_jax.ablate --preset cornell_rgb_ablation --data-dir DIR --out runs/ablate_real
+    python -m hrg_jax.ablate --preset cornell_rgb_curve --data-dir DIR --out runs/curve_real
 
 Every arm trains with the same data, seeds, budget and evaluation; each run lives in its own
 workdir under OUT/runs (so an interrupted grid resumes where it stopped and finished runs are
@@ -48,6 +50,13 @@ class GridSpec:
     # Real datasets every run is also evaluated on: name -> (dataset kind, folder), e.g. the
     # real Cornell and Jacquard samples (``--real cornell=DIR``); split "all", defaults only.
     real: dict[str, tuple[str, str]] = field(default_factory=dict)
+    # TrainConfig fields of one run trained first, in OUT/pretrain, that arms start from by
+    # naming PRETRAINED as their init_from (learning curves); scored on the grid's validation
+    # split as the "0 real images" point.
+    pretrain: dict[str, Any] | None = None
+
+
+PRETRAINED = "@pretrain"  # an arm's init_from: the grid's pretraining run
 
 
 # Small widths so that every arm of the CPU grid trains in a few minutes on 2 cores.
@@ -76,6 +85,39 @@ _REALISM_ARMS = [
                                                     "synthetic_kinds": "primitives"}),
 ]
 
+# The paper's arms on real RGB (the Cornell crops), sized for 2 CPU cores. At 112 px, batch 16,
+# one train step takes here (2-core EPYC, float32): FCN/FCN+residual ~1.1 s (their 9x9 convs
+# run at full resolution), GR-ConvNet ~1.0 s, U-Net 0.39 s, GG-CNN 0.20 s, HRG-Net W18-small
+# 0.34 s; at the default widths FCN and GR-ConvNet take 5 s and U-Net (31 M parameters) 8.7 s.
+_REAL_ARMS = [
+    Arm("FCN", "fcn", {"channels": [8, 16, 32]}),
+    Arm("FCN+residual", "fcn_res", {"channels": [8, 16, 32]}),
+    Arm("U-Net", "unet", {"features": [8, 16, 32, 64]}),
+    Arm("GR-ConvNet", "grconvnet", {"channel_size": 8}),
+    Arm("GG-CNN", "ggcnn"),
+    Arm("HRG-Net", "hrgnet_w18_small", {"layer_fusion": True}),
+    Arm("HRG-Net (no fusion)", "hrgnet_w18_small", {"layer_fusion": False}),
+]
+
+# The real-RGB recipe of train.py's cornell_rgb preset (affine augmentation, width_scale 75 at
+# 112 px, AdamW 2e-3 with a cosine decay), cut to 6 epochs (324 steps of 16 crops) per run.
+_CORNELL_RGB = dict(
+    dataset="cornell_crops", image_size=112, width_scale=75.0, batch_size=16, epochs=6, lr=2e-3,
+    lr_schedule="cosine", weight_decay=1e-4, augment="affine", eval_every=6)
+
+# What the built-in data buys on real images: W18-small on 25, 100, 250 and all real training
+# crops, from scratch and from one run on built-in RGB scenes, each with the budget above.
+_CURVE_SIZES = (25, 100, 250, 0)
+_CURVE_ARMS = [Arm(f"{'pretrained' if pre else 'scratch'}, {n or 'all'} real", "hrgnet_w18_small",
+                   config={"train_images": n, **({"init_from": PRETRAINED} if pre else {})})
+               for pre in (False, True) for n in _CURVE_SIZES]
+# Built-in RGB scenes framed like the crops: one or two objects per table, ~2-4 mm a pixel at
+# 112 px (the crops: ~2.4 mm), the crops' recipe; 2000 scenes, 6 epochs (750 steps).
+_BUILTIN_RGB = dict(
+    _CORNELL_RGB, dataset="synthetic", input="rgb", model="hrgnet_w18_small", synthetic_num=2000,
+    synthetic_size=112, synthetic_rgb="raycast", synthetic_objects=2, synthetic_height_min=0.3,
+    synthetic_height_max=0.6)
+
 PRESETS: dict[str, GridSpec] = {
     # The quick preset's data and optimiser (hrg_jax/config.py), a shorter budget, 3 seeds.
     "cpu": GridSpec(_CPU_ARMS, ["d"], [0, 1, 2], dict(
@@ -88,20 +130,28 @@ PRESETS: dict[str, GridSpec] = {
         image_size=96, batch_size=16, epochs=20, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
         synthetic_height_max=0.55, eval_every=10)),
+    # The paper's ablation on real images: 7 arms x 3 seeds on the fixed split of the Cornell
+    # crops (give --data-dir); about 95 min on the 2-core EPYC.
+    "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),
+    # The learning curve: 8 arms x 2 seeds and the pretraining run; about 70 min on the EPYC.
+    "cornell_rgb_curve": GridSpec(_CURVE_ARMS, ["rgb"], [0, 1], dict(_CORNELL_RGB), pretrain=_BUILTIN_RGB),
     # The paper's comparison: 10 epochs at 224 (§III-E, Fig. 4d), for a machine with a GPU.
     "paper10": GridSpec(_PAPER_ARMS, ["rgbd"], [0, 1, 2], dict(image_size=224, batch_size=32, epochs=10)),
 }
 
 
 def run_configs(spec: GridSpec, out: Path) -> list[tuple[Arm, TrainConfig]]:
-    """One TrainConfig per (arm, input, seed), all sharing data and budget."""
+    """One TrainConfig per (arm, input, seed), all sharing data and budget; seed-major, so that
+    a grid stopped part-way has every arm for its first seeds."""
     runs = []
-    for arm in spec.arms:
-        for mode in spec.inputs:
-            for seed in spec.seeds:
+    for seed in spec.seeds:
+        for arm in spec.arms:
+            for mode in spec.inputs:
                 name = f"{_slug(arm.label)}__{mode}__seed{seed}"
                 overrides = {k: v for k, v in arm.overrides.items() if k != "layer_fusion"}
                 fields = {**spec.base, **arm.config}
+                if fields.get("init_from") == PRETRAINED:
+                    fields["init_from"] = str(out / "pretrain")
                 if fields.get("dataset", "synthetic") == "synthetic" and not fields.get("data_dir"):
                     fields["data_dir"] = str(out / "data")  # one generated set for every run
                 cfg = TrainConfig(**{**fields, "model": arm.model, "input": mode, "seed": seed,
@@ -121,6 +171,7 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
     (out / "grid.json").write_text(json.dumps(dataclasses.asdict(spec), indent=1) + "\n")
     rows = []
     runs = run_configs(spec, out)
+    pretrained = pretrain(spec, out, quiet) if spec.pretrain else None
     for i, (arm, cfg) in enumerate(runs):
         workdir = Path(cfg.workdir)
         results = workdir / "results.json"
@@ -144,13 +195,102 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
                                                         "--batch-size", str(cfg.batch_size), "--out", str(real_out)]))
             real[f"real_{name}"] = json.loads((real_out / "results.json").read_text())["accuracy"]
         r = json.loads(results.read_text())
+        n_train = json.loads((workdir / "model.json").read_text()).get("train_samples")
         rows.append({"arm": arm.label, "model": cfg.model, "input": cfg.input, "seed": cfg.seed,
                      "layer_fusion": cfg.layer_fusion if cfg.model.startswith("hrgnet") else "",
                      "accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
                      "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
-                     "params": _params(cfg), **real, "workdir": str(workdir)})
+                     "params": _params(cfg), "train_images": cfg.train_images, "n_train": n_train,
+                     "pretrained": bool(cfg.init_from),
+                     **real, "workdir": str(workdir)})
     write_outputs(rows, spec, out)
+    if pretrained is not None:
+        write_curve(rows, pretrained, spec, out)
     return rows
+
+
+def pretrain_config(spec: GridSpec, out: Path) -> TrainConfig:
+    """The grid's pretraining run (built-in data cached in OUT/data, workdir OUT/pretrain)."""
+    fields = dict(spec.pretrain or {})
+    if fields.get("dataset", "synthetic") == "synthetic" and not fields.get("data_dir"):
+        fields["data_dir"] = str(out / "data")
+    return TrainConfig(**{**fields, "workdir": str(out / "pretrain")}).validate()
+
+
+def pretrain(spec: GridSpec, out: Path, quiet: bool = False) -> dict[str, Any]:
+    """Train the pretraining run if it has not finished, then score it on the grid's own
+    validation split (dataset and folder of the base config): the zero-real-images point."""
+    cfg = pretrain_config(spec, out)
+    workdir = Path(cfg.workdir)
+    if not (workdir / "model.json").is_file():
+        if not quiet:
+            print(f"[ablate] pretraining {cfg.model} on {cfg.dataset} data in {workdir}", flush=True)
+        if train(cfg, quiet=quiet).interrupted:
+            raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
+    scored = workdir / "on_grid_val"
+    if not (scored / "results.json").is_file():
+        base = spec.base
+        argv = [str(workdir), "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size),
+                "--out", str(scored)]
+        if base.get("dataset", "synthetic") != "synthetic":
+            argv += ["--dataset", base["dataset"], "--data-dir", str(base["data_dir"])]
+        evaluate_run(evaluate_parser().parse_args(argv))
+    r = json.loads((scored / "results.json").read_text())
+    return {"accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
+            "epochs": cfg.epochs, "dataset": cfg.dataset, "workdir": str(workdir)}
+
+
+def write_curve(rows: list[dict[str, Any]], pretrained: dict[str, Any], spec: GridSpec, out: Path) -> None:
+    """curve.md and curve.png: accuracy against the number of real training images, from
+    scratch and from the pretraining run (mean ± std over seeds), with its zero-image point."""
+    groups: dict[tuple[bool, int], list[float]] = {}
+    for r in rows:
+        groups.setdefault((r["pretrained"], r["train_images"]), []).append(r["accuracy"])
+    sizes = sorted({n for _, n in groups}, key=lambda n: n or 10**9)
+
+    def cell(key: tuple[bool, int]) -> str:
+        acc = groups.get(key)
+        if not acc:
+            return "–"
+        std = statistics.stdev(acc) if len(acc) > 1 else 0.0
+        return f"{100 * statistics.fmean(acc):.1f} ± {100 * std:.1f} % ({len(acc)})"
+
+    lines = ["| real training images | from scratch | pretrained on built-in data |", "|---:|---|---|",
+             f"| 0 | – | {100 * pretrained['accuracy']:.1f} % (1) |"]
+    lines += [f"| {n or 'all'} | {cell((False, n))} | {cell((True, n))} |" for n in sizes]
+    budget = ", ".join(f"{k}={v}" for k, v in sorted(spec.base.items()))
+    pre = ", ".join(f"{k}={v}" for k, v in sorted((spec.pretrain or {}).items()))
+    (out / "curve.md").write_text(
+        "# Learning curve\n\n" + "\n".join(lines) + "\n\n"
+        f"Top-1 accuracy (mean ± std, number of seeds) of the final model on the same held-out split of "
+        f"{rows[0]['n_images']} images. Every run has the same steps: a subset is repeated to the whole "
+        f"training set's length (train_images). Budget: {budget}. Pretraining (one run, then scored on the "
+        f"same split): {pre}.\n")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    full = max((r["n_train"] for r in rows if r.get("n_train")), default=None)
+    xs = [n or full or 1000 for n in sizes]
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for flag, label, colour in ((False, "from scratch", "tab:grey"), (True, "pretrained on built-in data", "tab:blue")):
+        pts = [(x, groups[(flag, n)]) for x, n in zip(xs, sizes) if (flag, n) in groups]
+        if pts:
+            ax.errorbar([x for x, _ in pts], [100 * statistics.fmean(a) for _, a in pts],
+                        yerr=[100 * (statistics.stdev(a) if len(a) > 1 else 0.0) for _, a in pts],
+                        marker="o", capsize=3, label=label, color=colour)
+    ax.axhline(100 * pretrained["accuracy"], ls="--", color="tab:blue", lw=1, label="built-in data only (0 real)")
+    ax.set_xscale("log")
+    ax.set_xticks(xs, [str(n or f"all ({full})" if full else "all") for n in sizes])
+    ax.set_xlabel("real training images")
+    ax.set_ylabel("held-out accuracy (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "curve.png", dpi=100)
+    plt.close(fig)
 
 
 def _params(cfg: TrainConfig) -> int:
@@ -269,7 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
 def spec_from_args(args: argparse.Namespace) -> GridSpec:
     """The preset (default: cpu) with any flags applied on top."""
     base = PRESETS[args.preset or "cpu"]
-    spec = GridSpec(list(base.arms), list(base.inputs), list(base.seeds), dict(base.base))
+    spec = GridSpec(list(base.arms), list(base.inputs), list(base.seeds), dict(base.base),
+                    pretrain=dict(base.pretrain) if base.pretrain else None)
     if args.models:
         fusion = {"on": [True], "off": [False], "both": [True, False]}[args.fusion or "on"]
         spec.arms = [Arm(m if not m.startswith("hrgnet") else f"{m}{'' if f else ' (no fusion)'}", m,
@@ -286,6 +427,8 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
     for name in ("epochs", "image_size", "batch_size", "lr", "max_steps", "synthetic_num", "dataset", "data_dir"):
         if getattr(args, name) is not None:
             spec.base[name] = getattr(args, name)
+            if spec.pretrain is not None and name not in ("dataset", "data_dir"):
+                spec.pretrain[name] = getattr(args, name)  # the same budget for the pretraining run
     for item in args.real:
         name, sep, folder = item.partition("=")
         if not sep or name not in ("cornell", "jacquard"):

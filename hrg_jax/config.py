@@ -107,6 +107,12 @@ class TrainConfig:
     keep: int = 3
     checkpoint_every: int = 0  # steps between checkpoints; 0: at the end of every epoch only
     max_steps: int = 0  # stop after this many steps (0: run all epochs); for tests and smoke runs
+    # Learning curves: train on a seeded subset of this many training samples (0: all of them),
+    # repeated to the whole training set's length so that every subset gets the same steps.
+    train_images: int = 0
+    # Fine-tuning: start from this exported model (a finished training workdir, or any model
+    # directory with model.json and variables/) instead of a random init; the optimiser starts fresh.
+    init_from: str | None = None
     num_devices: int = 0  # 0: all local devices
     model_overrides: dict[str, Any] = field(default_factory=dict)
     preset: str | None = None
@@ -137,6 +143,8 @@ class TrainConfig:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.crop_size < 0:
             raise ValueError(f"--crop-size must be >= 0 (0: the dataset's protocol), got {self.crop_size}")
+        if self.train_images < 0:
+            raise ValueError(f"--train-images must be >= 0 (0: every training sample), got {self.train_images}")
         if not 0 <= self.fold < 5:
             raise ValueError(f"--fold must be in 0..4, got {self.fold}")
         return self

@@ -4,6 +4,8 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import numpy as np
+
 from hrg_jax.config import TrainConfig
 from hrg_jax.data import Loader, build_dataset, synthetic
 from hrg_jax.world.config import SceneConfig, kinds_from_spec
@@ -40,9 +42,30 @@ def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:
                          seed=cfg.seed, skip_bad=cfg.skip_bad, augment=cfg.augment)
 
 
+SUBSET_STREAM = 7  # the subset's own stream of the run's seed (the loaders use 0 and 1)
+
+
+def train_subset(indices: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """The first `n` of one permutation of `indices` drawn from `seed` (so a smaller subset of a
+    seed lies inside every larger one), tiled to `len(indices)` entries: an epoch of the subset
+    has as many steps as an epoch of the whole set. `n` = 0 or >= len: `indices` unchanged."""
+    indices = np.asarray(indices)
+    if not 0 < n < len(indices):
+        return indices
+    rng = np.random.default_rng(np.random.SeedSequence([seed, SUBSET_STREAM]))
+    chosen = indices[rng.permutation(len(indices))[:n]]
+    return np.resize(chosen, len(indices))
+
+
 def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:
-    """Training loader (shuffled, augmented, seeded) and validation loader (fixed, unaugmented)."""
+    """Training loader (shuffled, augmented, seeded) and validation loader (fixed, unaugmented);
+    with ``train_images`` the training loader reads that seeded subset (``train_subset``)."""
     train_ds, val_ds = make_datasets(cfg, workdir)
+    if cfg.train_images:
+        n_all = len(train_ds)
+        train_ds.indices = train_subset(train_ds.indices, cfg.train_images, cfg.seed)
+        train_ds.meta["train_images"] = min(cfg.train_images, n_all)
+        log.info("train: a seeded subset of %d of the %d training samples", min(cfg.train_images, n_all), n_all)
     log.info("train: %d samples, validation: %d samples (%s)", len(train_ds), len(val_ds), train_ds.meta)
     train = Loader(train_ds, cfg.batch_size, seed=cfg.seed, train=True, num_workers=cfg.num_workers,
                    max_grasps=cfg.max_grasps, width_scale=cfg.width_scale)
@@ -53,8 +76,6 @@ def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:
 
 def make_split_loader(cfg: TrainConfig, workdir: Path, split: str, batch_size: int) -> Loader:
     """An unaugmented loader over the `val`, `train` or `all` samples of the config's dataset."""
-    import numpy as np
-
     train_ds, val_ds = make_datasets(cfg, workdir)
     if split == "all":
         val_ds.indices = np.concatenate([train_ds.indices, val_ds.indices])

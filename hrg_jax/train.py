@@ -356,6 +356,10 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     restored = ckpts.restore_latest(abstract)
     if restored is None:
         tree = jax.jit(init_fn, out_shardings=placement.replicated)(init_key)
+        if cfg.init_from:
+            tree = {**tree, **jax.device_put(pretrained_variables(cfg, tree), placement.replicated)}
+            if not quiet:
+                print(f"[train] weights from {cfg.init_from}", flush=True)
         meta: dict[str, Any] = {"step": 0, "data": train_loader.state(), "history": [], "val": None}
         if not quiet:
             print(f"[train] new run in {workdir}: {cfg.model}, "
@@ -446,14 +450,39 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                     save(val_acc)
         ckpts.wait()
         if not interrupted:  # every process: orbax writes the exported variables cooperatively
-            scale = training_pixel_scale(train_loader) if isinstance(train_loader, Loader) else None
-            _export(workdir, cfg, state, step, scale)
+            is_loader = isinstance(train_loader, Loader)
+            scale = training_pixel_scale(train_loader) if is_loader else None
+            n_train = len(np.unique(train_loader.dataset.indices)) if is_loader else None
+            _export(workdir, cfg, state, step, scale, n_train)
     finally:
         ckpts.close()
         logbook.close()
     if interrupted:
         print(f"[train] stopped at step {step}; rerun the same command to resume", file=sys.stderr, flush=True)
     return RunResult(workdir, step, train_loader.state()["epoch"], history, val, interrupted)
+
+
+def pretrained_variables(cfg: TrainConfig, tree: Mapping[str, Any]) -> dict[str, Any]:
+    """{"params", "batch_stats"} of the exported model ``cfg.init_from``, checked against the
+    freshly initialised ``tree``: same model name and every array's path and shape."""
+    spec, _, variables = models.load_variables(cfg.init_from)
+    if spec["model"] != cfg.model:
+        raise ValueError(f"--init-from {cfg.init_from}: it holds a {spec['model']} model, this run trains {cfg.model}")
+    out = {}
+    for part in ("params", "batch_stats"):
+        want, have = _flat_shapes(tree[part]), _flat_shapes(variables.get(part, {}))
+        if want != have:
+            diff = sorted(set(want.items()) ^ set(have.items()))[:3]
+            raise ValueError(f"--init-from {cfg.init_from}: its {part} do not match this run's {cfg.model} "
+                             f"({models.INPUT_CHANNELS[cfg.input]} input channels, overrides {cfg.model_kwargs()}); "
+                             f"first differences (path, shape): {diff}")
+        out[part] = variables.get(part, {})
+    return out
+
+
+def _flat_shapes(tree: Any) -> dict[str, tuple[int, ...]]:
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(k): tuple(np.shape(v)) for k, v in leaves}
 
 
 def write_bad_log(out_dir: Path, *loaders: Any) -> list[dict]:
@@ -498,7 +527,8 @@ def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
         os.replace(tmp, path)
 
 
-def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per_px: float | None = None) -> None:
+def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per_px: float | None = None,
+            train_samples: int | None = None) -> None:
     """Write the final model as an exported model dir (model.json + variables) in the workdir."""
     variables = {"params": state.params}
     if jax.tree_util.tree_leaves(state.batch_stats):
@@ -507,6 +537,7 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per
     models.save(workdir, cfg.model, models.INPUT_CHANNELS[cfg.input], variables, input_mode=cfg.input,
                 overrides=cfg.model_kwargs(), width_scale=cfg.width_scale,
                 extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
+                       "init_from": cfg.init_from, "train_samples": train_samples,
                        "image_size": cfg.image_size, "crop": cfg.crop,
                        "preprocess": preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop,
                                                      cfg.crop_size, m_per_px)})

@@ -77,3 +77,77 @@ def test_realism_preset_varies_only_the_data() -> None:
     assert len(budgets) == 1  # one cache root: each data arm gets its own set, keyed by its settings
     args = ablate.build_parser().parse_args(["--preset", "realism", "--out", "o", "--real", "cornell=c"])
     assert ablate.spec_from_args(args).real == {"cornell": ("cornell", "c")}
+
+
+def _with_data(spec: ablate.GridSpec) -> ablate.GridSpec:
+    import dataclasses
+
+    return dataclasses.replace(spec, base={**spec.base, "data_dir": "D"})
+
+
+def test_cornell_rgb_presets_are_fair() -> None:
+    spec = _with_data(ablate.PRESETS["cornell_rgb_ablation"])
+    runs = ablate.run_configs(spec, Path("out"))
+    labels = [a.label for a in spec.arms]
+    assert labels == ["FCN", "FCN+residual", "U-Net", "GR-ConvNet", "GG-CNN", "HRG-Net", "HRG-Net (no fusion)"]
+    assert len(spec.seeds) >= 3 and len(runs) == len(spec.arms) * len(spec.seeds)
+    assert [c.seed for _, c in runs[:len(spec.arms)]] == [spec.seeds[0]] * len(spec.arms)  # seed-major order
+    budgets = {(c.dataset, c.input, c.epochs, c.image_size, c.batch_size, c.lr, c.augment, c.width_scale)
+               for _, c in runs}
+    assert budgets == {("cornell_crops", "rgb", 6, 112, 16, 2e-3, "affine", 75.0)}
+    curve = _with_data(ablate.PRESETS["cornell_rgb_curve"])
+    cruns = ablate.run_configs(curve, Path("out"))
+    assert {(c.train_images, bool(c.init_from)) for _, c in cruns} == {(n, p) for n in (25, 100, 250, 0)
+                                                                       for p in (False, True)}
+    assert {c.init_from for _, c in cruns} == {None, str(Path("out") / "pretrain")}
+    assert len(curve.seeds) >= 2
+    # every curve run has the ablation's budget, so its "all real, scratch" arm is the HRG-Net arm
+    assert {(c.epochs, c.image_size, c.batch_size, c.lr) for _, c in cruns} == {(6, 112, 16, 2e-3)}
+    pre = ablate.pretrain_config(curve, Path("out"))
+    assert (pre.dataset, pre.input, pre.model, pre.width_scale) == ("synthetic", "rgb", "hrgnet_w18_small", 75.0)
+
+
+def test_cornell_rgb_ablation_tiny_budget_on_real_crops(tmp_path: Path) -> None:
+    from conftest import shared_path
+
+    crops = shared_path("cornell_crops")
+    out = tmp_path / "grid"
+    rows = ablate.main(["--preset", "cornell_rgb_ablation", "--data-dir", str(crops), "--out", str(out),
+                        "--models", "ggcnn", "--seeds", "0", "--image-size", "32", "--batch-size", "4",
+                        "--max-steps", "2", "--quiet"])
+    assert len(rows) == 1 and rows[0]["n_images"] == 128 and rows[0]["params"] > 0  # the fixed held-out blocks
+    md = (out / "results.md").read_text()
+    assert "ggcnn" in md and "dataset=cornell_crops" in md and "augment=affine" in md
+
+
+def test_learning_curve_pretrains_once_and_fine_tunes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from conftest import shared_path
+
+    from hrg_jax.config import TrainConfig
+
+    crops = shared_path("cornell_crops")
+    preset = ablate.PRESETS["cornell_rgb_curve"]
+    tiny = dict(image_size=32, batch_size=4, max_steps=2, epochs=1, num_workers=0)
+    spec = ablate.GridSpec(
+        [dataclasses.replace(a, model="ggcnn") for a in preset.arms if a.config["train_images"] in (25, 0)],
+        ["rgb"], [0], {**preset.base, **tiny, "data_dir": str(crops)},
+        pretrain={**preset.pretrain, **tiny, "model": "ggcnn", "synthetic_num": 8, "synthetic_size": 32})
+    trained: list[TrainConfig] = []
+    real_train = ablate.train
+    monkeypatch.setattr(ablate, "train", lambda cfg, **kw: (trained.append(cfg), real_train(cfg, **kw))[1])
+    rows = ablate.run_grid(spec, tmp_path / "curve", quiet=True)
+    assert [(c.dataset, c.init_from) for c in trained][0] == ("synthetic", None)  # the pretraining run first
+    assert {c.init_from for c in trained[1:]} == {None, str(tmp_path / "curve" / "pretrain")}
+    assert sorted((r["pretrained"], r["train_images"], r["n_train"]) for r in rows) == [
+        (False, 0, 869), (False, 25, 25), (True, 0, 869), (True, 25, 25)]
+    scored = json.loads((tmp_path / "curve" / "pretrain" / "on_grid_val" / "results.json").read_text())
+    assert scored["dataset"] == "cornell_crops" and scored["n_images"] == 128  # zero real images, same split
+    md = (tmp_path / "curve" / "curve.md").read_text()
+    assert "| 0 | – |" in md and "| 25 |" in md and "| all |" in md
+    assert (tmp_path / "curve" / "curve.png").is_file()
+    # a rerun trains nothing, the pretraining run included
+    trained.clear()
+    ablate.run_grid(spec, tmp_path / "curve", quiet=True)
+    assert trained == []

@@ -218,3 +218,41 @@ print("OK", len(l1))
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "OK 5" in res.stdout
+
+
+def test_train_subset_is_seeded_nested_and_keeps_the_steps() -> None:
+    from hrg_jax.pipeline import train_subset
+
+    idx = np.arange(100, 160)
+    a, b = train_subset(idx, 5, seed=3), train_subset(idx, 20, seed=3)
+    assert len(a) == len(b) == len(idx)  # tiled: an epoch of the subset has the steps of the whole set
+    assert len(set(a)) == 5 and len(set(b)) == 20 and set(a) <= set(b) <= set(idx)
+    assert np.array_equal(a, train_subset(idx, 5, seed=3)) and set(train_subset(idx, 5, seed=4)) != set(a)
+    assert np.array_equal(train_subset(idx, 0, seed=3), idx) and np.array_equal(train_subset(idx, 99, seed=3), idx)
+
+
+def test_init_from_starts_at_the_exported_weights(tiny_synthetic: Path, tmp_path: Path) -> None:
+    src = tmp_path / "pre"
+    train(_cfg(tiny_synthetic, src, max_steps=2), quiet=True)
+    # lr 0: AdamW moves nothing, so the fine-tuned run's params are the source's bit for bit
+    tuned = tmp_path / "tuned"
+    train(_cfg(tiny_synthetic, tuned, init_from=str(src), lr=0.0, max_steps=1, train_images=6), quiet=True)
+    from hrg_jax import models
+
+    _, _, a = models.load_variables(src)
+    _, _, b = models.load_variables(tuned)
+    import jax
+
+    assert_bit_equal([np.asarray(x) for x in jax.tree_util.tree_leaves(a["params"])],
+                     [np.asarray(x) for x in jax.tree_util.tree_leaves(b["params"])])
+    spec = json.loads((tuned / "model.json").read_text())
+    assert spec["init_from"] == str(src) and spec["train_samples"] == 6
+    scratch = tmp_path / "scratch"
+    train(_cfg(tiny_synthetic, scratch, lr=0.0, max_steps=1), quiet=True)
+    _, _, c = models.load_variables(scratch)
+    assert not np.array_equal(np.asarray(jax.tree_util.tree_leaves(a["params"])[0]),
+                              np.asarray(jax.tree_util.tree_leaves(c["params"])[0]))
+    with pytest.raises(ValueError, match="holds a ggcnn model"):
+        train(_cfg(tiny_synthetic, tmp_path / "bad", model="hrgnet_tiny", init_from=str(src), max_steps=1), quiet=True)
+    with pytest.raises(ValueError, match="do not match"):
+        train(_cfg(tiny_synthetic, tmp_path / "bad2", input="rgb", init_from=str(src), max_steps=1), quiet=True)
