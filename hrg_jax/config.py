@@ -97,6 +97,9 @@ class TrainConfig:
     synthetic_height_max: float = 1.0  # ... and far views (the paper's key scenario)
     synthetic_tilt_max: float = 60.0  # camera tilt off the vertical, uniform in [0, max] degrees
     synthetic_depth: str = "noisy"  # noisy (the sensor model, docs/DATA.md) | perfect
+    # m added to each side of a built-in label's opening (capped at the gripper's 8 cm): the
+    # open fingers, not the contacts; human labels such as Cornell's are wider (docs/DATA.md)
+    synthetic_label_margin: float = 0.008
     # Object kinds: all (primitives + irregular) | primitives | irregular | meshes (only those of
     # --synthetic-meshes) | a comma list of kinds (hrg_jax.world.config.KINDS, "mesh", "mesh:NAME").
     synthetic_kinds: str = "all"
@@ -139,6 +142,8 @@ class TrainConfig:
             raise ValueError("--synthetic-height-min/max: need 0 < min < max (metres above the table)")
         if self.dataset == "synthetic":
             kinds_from_spec(self.synthetic_kinds, self.synthetic_meshes)  # raises naming a bad kind
+        if not 0 <= self.synthetic_label_margin <= 0.05:
+            raise ValueError(f"--synthetic-label-margin must be in [0, 0.05] m, got {self.synthetic_label_margin}")
         if not 0 <= self.synthetic_tilt_max < 80:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.crop_size < 0:

@@ -25,7 +25,7 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
     kinds = kinds_from_spec(cfg.synthetic_kinds, cfg.synthetic_meshes)
     render = synthetic.RenderConfig(size=cfg.synthetic_size, rgb=cfg.synthetic_rgb,
                                     height=(cfg.synthetic_height_min, cfg.synthetic_height_max),
-                                    tilt_deg=(0.0, cfg.synthetic_tilt_max))
+                                    tilt_deg=(0.0, cfg.synthetic_tilt_max), label_margin=cfg.synthetic_label_margin)
     sc = SceneConfig(max_objects=cfg.synthetic_objects, kinds=kinds, mesh_dir=cfg.synthetic_meshes)
     return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
 

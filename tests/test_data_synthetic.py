@@ -149,3 +149,19 @@ def test_cli_builds_a_dataset_from_a_folder_of_user_meshes(tmp_path):
     src = JacquardSource(out)
     assert len(src) >= 2 and all(len(src.load(i).grasps) for i in range(len(src)))
     assert (src.prefixes[0].parent / f"{src.names[0]}_camera.json").is_file()
+
+
+def test_label_margin_widens_openings_up_to_the_gripper(tmp_path):
+    """--synthetic-label-margin reaches the renderer: wider openings, same centres, none over 8 cm."""
+    from hrg_jax.config import TrainConfig
+    from hrg_jax.pipeline import synthetic_dir
+
+    top_down = dict(synthetic_num=3, synthetic_size=48, synthetic_rgb="raycast", synthetic_tilt_max=0.0)
+    dirs = [synthetic_dir(TrainConfig(**top_down, synthetic_label_margin=m).validate(), tmp_path / "c")
+            for m in (0.008, 0.025)]
+    assert dirs[0] != dirs[1]  # its own cache entry
+    narrow, wide = (np.concatenate([s.grasps for s in map(JacquardSource(d).load, range(3))]) for d in dirs)
+    assert np.array_equal(narrow[:, :3], wide[:, :3]) and np.all(wide[:, 3] >= narrow[:, 3] - 1e-3)
+    assert np.median(wide[:, 3] - narrow[:, 3]) > 1.0  # px: 3.4 cm more span at ~5 mm a pixel, below the cap
+    with pytest.raises(ValueError, match="label-margin"):
+        TrainConfig(synthetic_label_margin=0.2).validate()
