@@ -54,6 +54,9 @@ class GridSpec:
     # naming PRETRAINED as their init_from (learning curves); scored on the grid's validation
     # split as the "0 real images" point.
     pretrain: dict[str, Any] | None = None
+    # OUT folders of other grids whose finished runs count as this grid's when their configs
+    # are the same (workdir aside): e.g. the curve's "scratch, all real" is the ablation's HRG-Net.
+    reuse: list[str] = field(default_factory=list)
 
 
 PRETRAINED = "@pretrain"  # an arm's init_from: the grid's pretraining run
@@ -175,8 +178,15 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
     rows = []
     runs = run_configs(spec, out)
     pretrained = pretrain(spec, out, quiet) if spec.pretrain else None
+    finished = finished_runs(spec.reuse)
     for i, (arm, cfg) in enumerate(runs):
         workdir = Path(cfg.workdir)
+        same = finished.get(_identity(cfg))
+        if same is not None and not (workdir / "results.json").is_file():
+            if not quiet:
+                print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, seed {cfg.seed}: the same run as {same}")
+            workdir = same
+            cfg = dataclasses.replace(cfg, workdir=str(same))
         results = workdir / "results.json"
         if not results.is_file():
             if not quiet:
@@ -210,6 +220,21 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
     if pretrained is not None:
         write_curve(rows, pretrained, spec, out)
     return rows
+
+
+def _identity(cfg: TrainConfig) -> str:
+    """Everything that makes a run's result, its workdir left out."""
+    return json.dumps({**dataclasses.asdict(cfg), "workdir": None}, sort_keys=True)
+
+
+def finished_runs(grids: list[str]) -> dict[str, Path]:
+    """Finished runs (results.json written) of other grids' OUT folders, by their config."""
+    found = {}
+    for grid in grids:
+        for config in sorted(Path(grid).glob("runs/*/config.json")):
+            if (config.parent / "results.json").is_file():
+                found[_identity(TrainConfig.from_dict(json.loads(config.read_text())))] = config.parent
+    return found
 
 
 def pretrain_config(spec: GridSpec, out: Path) -> TrainConfig:
@@ -405,6 +430,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--real", action="append", default=[], metavar="NAME=DIR",
                     help="also evaluate every run on a real dataset folder (NAME cornell or jacquard), "
                          "e.g. --real cornell=../shared/data/cornell_samples")
+    ap.add_argument("--reuse", action="append", default=[], metavar="OUT",
+                    help="another grid's --out folder: its finished runs with the same config are not trained again")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -432,6 +459,7 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
             spec.base[name] = getattr(args, name)
             if spec.pretrain is not None and name not in ("dataset", "data_dir"):
                 spec.pretrain[name] = getattr(args, name)  # the same budget for the pretraining run
+    spec.reuse = [str(d) for d in args.reuse]
     for item in args.real:
         name, sep, folder = item.partition("=")
         if not sep or name not in ("cornell", "jacquard"):

@@ -134,14 +134,22 @@ def test_learning_curve_pretrains_once_and_fine_tunes(tmp_path: Path, monkeypatc
         [dataclasses.replace(a, model="ggcnn") for a in preset.arms if a.config["train_images"] in (25, 0)],
         ["rgb"], [0], {**preset.base, **tiny, "data_dir": str(crops)},
         pretrain={**preset.pretrain, **tiny, "model": "ggcnn", "synthetic_num": 8, "synthetic_size": 32})
+    # another grid's finished run with the same config: the curve's "scratch, all real" point
+    other = ablate.GridSpec([ablate.Arm("GG-CNN", "ggcnn")], ["rgb"], [0], dict(spec.base))
+    (done,) = ablate.run_grid(other, tmp_path / "ablation", quiet=True)
+    spec.reuse = [str(tmp_path / "ablation")]
     trained: list[TrainConfig] = []
     real_train = ablate.train
     monkeypatch.setattr(ablate, "train", lambda cfg, **kw: (trained.append(cfg), real_train(cfg, **kw))[1])
     rows = ablate.run_grid(spec, tmp_path / "curve", quiet=True)
     assert [(c.dataset, c.init_from) for c in trained][0] == ("synthetic", None)  # the pretraining run first
     assert {c.init_from for c in trained[1:]} == {None, str(tmp_path / "curve" / "pretrain")}
+    assert [(c.train_images, c.init_from) for c in trained[1:]] == [
+        (25, None), (25, str(tmp_path / "curve" / "pretrain")), (0, str(tmp_path / "curve" / "pretrain"))]
+    reused = [r for r in rows if not r["pretrained"] and r["train_images"] == 0]
+    assert [(r["workdir"], r["accuracy"]) for r in reused] == [(done["workdir"], done["accuracy"])]
     assert sorted((r["pretrained"], r["train_images"], r["n_train"]) for r in rows) == [
-        (False, 0, 869), (False, 25, 25), (True, 0, 869), (True, 25, 25)]
+        (False, 0, 869), (False, 25, 25), (True, 0, 869), (True, 25, 25)]  # distinct crops trained on
     scored = json.loads((tmp_path / "curve" / "pretrain" / "on_grid_val" / "results.json").read_text())
     assert scored["dataset"] == "cornell_crops" and scored["n_images"] == 128  # zero real images, same split
     md = (tmp_path / "curve" / "curve.md").read_text()
