@@ -15,15 +15,14 @@ grid writes results.csv, results.md (mean ± std over seeds) and two plots.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
-import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hrg_jax import models
+from hrg_jax.ablate_report import write_curve, write_outputs
 from hrg_jax.config import TrainConfig
 from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
 from hrg_jax.train import train
@@ -216,9 +215,9 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
                      "params": _params(cfg), "train_images": cfg.train_images, "n_train": n_train,
                      "pretrained": bool(cfg.init_from),
                      **real, "workdir": str(workdir)})
-    write_outputs(rows, spec, out)
+    write_outputs(rows, spec.base, spec.real, out)
     if pretrained is not None:
-        write_curve(rows, pretrained, spec, out)
+        write_curve(rows, pretrained, spec.base, spec.pretrain or {}, out)
     return rows
 
 
@@ -268,151 +267,8 @@ def pretrain(spec: GridSpec, out: Path, quiet: bool = False) -> dict[str, Any]:
             "epochs": cfg.epochs, "dataset": cfg.dataset, "workdir": str(workdir)}
 
 
-def write_curve(rows: list[dict[str, Any]], pretrained: dict[str, Any], spec: GridSpec, out: Path) -> None:
-    """curve.md and curve.png: accuracy against the number of real training images, from
-    scratch and from the pretraining run (mean ± std over seeds), with its zero-image point."""
-    groups: dict[tuple[bool, int], list[float]] = {}
-    for r in rows:
-        groups.setdefault((r["pretrained"], r["train_images"]), []).append(r["accuracy"])
-    sizes = sorted({n for _, n in groups}, key=lambda n: n or 10**9)
-
-    def cell(key: tuple[bool, int]) -> str:
-        acc = groups.get(key)
-        if not acc:
-            return "–"
-        std = statistics.stdev(acc) if len(acc) > 1 else 0.0
-        return f"{100 * statistics.fmean(acc):.1f} ± {100 * std:.1f} % ({len(acc)})"
-
-    lines = ["| real training images | from scratch | pretrained on built-in data |", "|---:|---|---|",
-             f"| 0 | – | {100 * pretrained['accuracy']:.1f} % (1) |"]
-    lines += [f"| {n or 'all'} | {cell((False, n))} | {cell((True, n))} |" for n in sizes]
-    budget = ", ".join(f"{k}={v}" for k, v in sorted(spec.base.items()))
-    pre = ", ".join(f"{k}={v}" for k, v in sorted((spec.pretrain or {}).items()))
-    (out / "curve.md").write_text(
-        "# Learning curve\n\n" + "\n".join(lines) + "\n\n"
-        f"Top-1 accuracy (mean ± std, number of seeds) of the final model on the same held-out split of "
-        f"{rows[0]['n_images']} images. Every run has the same steps: a subset is repeated to the whole "
-        f"training set's length (train_images). Budget: {budget}. Pretraining (one run, then scored on the "
-        f"same split): {pre}.\n")
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    full = max((r["n_train"] for r in rows if r.get("n_train")), default=None)
-    xs = [n or full or 1000 for n in sizes]
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for flag, label, colour in ((False, "from scratch", "tab:grey"), (True, "pretrained on built-in data", "tab:blue")):
-        pts = [(x, groups[(flag, n)]) for x, n in zip(xs, sizes) if (flag, n) in groups]
-        if pts:
-            ax.errorbar([x for x, _ in pts], [100 * statistics.fmean(a) for _, a in pts],
-                        yerr=[100 * (statistics.stdev(a) if len(a) > 1 else 0.0) for _, a in pts],
-                        marker="o", capsize=3, label=label, color=colour)
-    ax.axhline(100 * pretrained["accuracy"], ls="--", color="tab:blue", lw=1, label="built-in data only (0 real)")
-    ax.set_xscale("log")
-    ax.set_xticks(xs, [str(n or f"all ({full})" if full else "all") for n in sizes])
-    ax.set_xlabel("real training images")
-    ax.set_ylabel("held-out accuracy (%)")
-    ax.set_ylim(0, 100)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "curve.png", dpi=100)
-    plt.close(fig)
-
-
 def _params(cfg: TrainConfig) -> int:
     return models.param_count(cfg.model, input_channels=models.INPUT_CHANNELS[cfg.input], **cfg.model_kwargs())
-
-
-def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean ± std over seeds per (arm, input), in grid order."""
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault((r["arm"], r["input"]), []).append(r)
-    out = []
-    for (arm, mode), rs in groups.items():
-        acc = [r["accuracy"] for r in rs]
-        row = {"arm": arm, "input": mode, "n": len(rs), "mean": statistics.fmean(acc),
-               "std": statistics.stdev(acc) if len(acc) > 1 else 0.0, "min": min(acc), "max": max(acc),
-               "params": rs[0]["params"], "n_images": rs[0]["n_images"]}
-        for key in (k for k in rs[0] if k.startswith("real_")):
-            vals = [r[key] for r in rs]
-            row[key] = (statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0)
-        out.append(row)
-    return out
-
-
-def write_outputs(rows: list[dict[str, Any]], spec: GridSpec, out: Path) -> None:
-    """results.csv, results.md and the two plots."""
-    with (out / "results.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    summary = summarise(rows)
-    budget = ", ".join(f"{k}={v}" for k, v in sorted(spec.base.items()))
-    real = [k for k in summary[0] if k.startswith("real_")]
-    lines = ["| arm | input | params | accuracy (mean ± std) | min | max | seeds |"
-             + "".join(f" {k[5:]} (real, mean ± std) |" for k in real),
-             "|---|---|---:|---|---:|---:|---:|" + "---|" * len(real)]
-    for s in summary:
-        lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | {100 * s['mean']:.1f} ± {100 * s['std']:.1f} % "
-                     f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} |"
-                     + "".join(f" {100 * s[k][0]:.1f} ± {100 * s[k][1]:.1f} % |" for k in real))
-    text = ("# Ablation results\n\n" + "\n".join(lines) + "\n\n"
-            f"Top-1 accuracy of the final model (no best-epoch selection) on the same unaugmented held-out "
-            f"split of {summary[0]['n_images']} images, exact rectangle metric. Budget shared by every run: "
-            f"{budget}."
-            + (f" Real columns: the same final models on {', '.join(f'{k}={v[1]}' for k, v in spec.real.items())} "
-               "(split all, the model's recorded pixel scale matched, exact metric)." if real else "") + "\n")
-    (out / "results.md").write_text(text)
-    plot(rows, summary, out)
-
-
-def plot(rows: list[dict[str, Any]], summary: list[dict[str, Any]], out: Path) -> None:
-    """accuracy.png (per arm, error bars = std over seeds) and curves.png (val accuracy vs epoch)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(1.6 * len(summary) + 2, 3.6))
-    labels = [f"{s['arm']}\n({s['input']})" for s in summary]
-    ax.bar(range(len(summary)), [100 * s["mean"] for s in summary], yerr=[100 * s["std"] for s in summary],
-           capsize=4, color="tab:blue", alpha=0.8)
-    for i, s in enumerate(summary):
-        pts = [100 * r["accuracy"] for r in rows if r["arm"] == s["arm"] and r["input"] == s["input"]]
-        ax.scatter([i] * len(pts), pts, color="k", s=10, zorder=3)
-    ax.set_xticks(range(len(summary)), labels, fontsize=8)
-    ax.set_ylabel("validation accuracy (%)")
-    ax.set_ylim(0, 100)
-    fig.tight_layout()
-    fig.savefig(out / "accuracy.png", dpi=100)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for s in summary:
-        curves = [_curve(Path(r["workdir"])) for r in rows if r["arm"] == s["arm"] and r["input"] == s["input"]]
-        epochs = sorted(set.intersection(*[set(c) for c in curves])) if curves else []
-        if epochs:
-            mean = [100 * statistics.fmean(c[e] for c in curves) for e in epochs]
-            ax.plot(epochs, mean, marker="o", label=f"{s['arm']} ({s['input']})")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("validation accuracy (%), mean over seeds")
-    if ax.lines:
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=100)
-    plt.close(fig)
-
-
-def _curve(workdir: Path) -> dict[int, float]:
-    """Validation accuracy per epoch from a run's metrics.csv."""
-    path = workdir / "metrics.csv"
-    if not path.is_file():
-        return {}
-    with path.open() as f:
-        return {int(r["epoch"]): float(r["val_accuracy"]) for r in csv.DictReader(f) if r["val_accuracy"]}
 
 
 def build_parser() -> argparse.ArgumentParser:
