@@ -511,8 +511,9 @@ def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
     path = workdir / "config.json"
     text = cfg.to_json()
     if path.exists():
-        old = json.loads(path.read_text())
         new = json.loads(text)
+        # a key the saved config lacks was added later, and the run that wrote it used its default
+        old = {**json.loads(TrainConfig().to_json()), **json.loads(path.read_text())}
         # Budget fields may change on resume (e.g. more epochs); everything else must match.
         free = {"max_steps", "eval_every", "keep", "checkpoint_every", "num_workers", "workdir", "preset"}
         if new.get("lr_schedule") == "constant":

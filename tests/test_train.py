@@ -133,6 +133,14 @@ def test_resume_refuses_a_different_config(tiny_synthetic: Path, tmp_path: Path)
     train(_cfg(tiny_synthetic, tmp_path / "r", max_steps=1), quiet=True)
     with pytest.raises(ValueError, match="lr"):
         train(_cfg(tiny_synthetic, tmp_path / "r", lr=0.5), quiet=True)
+    # a workdir written before a config field existed resumes when the run keeps its default
+    saved = tmp_path / "r" / "config.json"
+    old = json.loads(saved.read_text())
+    del old["train_images"], old["synthetic_label_margin"]
+    saved.write_text(json.dumps(old))
+    assert train(_cfg(tiny_synthetic, tmp_path / "r", max_steps=2), quiet=True).step == 2
+    with pytest.raises(ValueError, match="train_images"):
+        train(_cfg(tiny_synthetic, tmp_path / "r", max_steps=3, train_images=5), quiet=True)
 
 
 def _cli(data: Path, workdir: Path, *extra: str) -> list[str]:
