@@ -136,9 +136,10 @@ PRESETS: dict[str, GridSpec] = {
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
         synthetic_height_max=0.55, eval_every=10)),
     # The paper's ablation on real images: 7 arms x 3 seeds on the fixed split of the Cornell
-    # crops (give --data-dir); about 95 min on the 2-core EPYC.
+    # crops (give --data-dir); 1 h 50 min on the 2-core EPYC.
     "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),
-    # The learning curve: 8 arms x 2 seeds and the pretraining run; about 70 min on the EPYC.
+    # The learning curve: 8 arms x 2 seeds and the pretraining run; 52 min on the EPYC
+    # with --reuse of the ablation (its HRG-Net runs are the 'scratch, all real' arm).
     "cornell_rgb_curve": GridSpec(_CURVE_ARMS, ["rgb"], [0, 1], dict(_CORNELL_RGB), pretrain=_BUILTIN_RGB),
     # The paper's comparison: 10 epochs at 224 (§III-E, Fig. 4d), for a machine with a GPU.
     "paper10": GridSpec(_PAPER_ARMS, ["rgbd"], [0, 1, 2], dict(image_size=224, batch_size=32, epochs=10)),

@@ -52,7 +52,7 @@ def write_curve(rows: list[dict[str, Any]], pretrained: dict[str, Any], base: di
                         marker="o", capsize=3, label=label, color=colour)
     ax.axhline(100 * pretrained["accuracy"], ls="--", color="tab:blue", lw=1, label="built-in data only (0 real)")
     ax.set_xscale("log")
-    ax.set_xticks(xs, [str(n or f"all ({full})" if full else "all") for n in sizes])
+    ax.set_xticks(xs, [str(n) if n else (f"all ({full})" if full else "all") for n in sizes])
     ax.set_xlabel("real training images")
     ax.set_ylabel("held-out accuracy (%)")
     ax.set_ylim(0, 100)

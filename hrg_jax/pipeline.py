@@ -64,7 +64,6 @@ def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:
     if cfg.train_images:
         n_all = len(train_ds)
         train_ds.indices = train_subset(train_ds.indices, cfg.train_images, cfg.seed)
-        train_ds.meta["train_images"] = min(cfg.train_images, n_all)
         log.info("train: a seeded subset of %d of the %d training samples", min(cfg.train_images, n_all), n_all)
     log.info("train: %d samples, validation: %d samples (%s)", len(train_ds), len(val_ds), train_ds.meta)
     train = Loader(train_ds, cfg.batch_size, seed=cfg.seed, train=True, num_workers=cfg.num_workers,
