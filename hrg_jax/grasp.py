@@ -80,6 +80,34 @@ def corners_to_rect(corners: Array) -> Array:
     return xp.stack([centre[..., 0], centre[..., 1], angle, length, width], axis=-1)
 
 
+def _cover(owner: np.ndarray, first: int, row: np.ndarray, col: np.ndarray, angle: np.ndarray,
+           length: np.ndarray, jaw: np.ndarray, height: int, width: int) -> None:
+    """Raise ``owner`` (flat [H*W]) to rectangle number ``first + g`` wherever rectangle g covers."""
+    open_dir = np.stack([-np.sin(angle), np.cos(angle)], axis=1)
+    jaw_dir = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    half = np.abs(open_dir) * (length / 6)[:, None] + np.abs(jaw_dir) * (jaw / 2)[:, None]  # bbox half-extent
+    r0 = np.maximum(np.ceil(row - half[:, 0] - 1e-9), 0).astype(np.int64)
+    r1 = np.minimum(np.floor(row + half[:, 0] + 1e-9), height - 1).astype(np.int64)
+    c0 = np.maximum(np.ceil(col - half[:, 1] - 1e-9), 0).astype(np.int64)
+    c1 = np.minimum(np.floor(col + half[:, 1] + 1e-9), width - 1).astype(np.int64)
+    n_rows = int(max((r1 - r0 + 1).max(), 1))
+    n_cols = int(max((c1 - c0 + 1).max(), 1))
+    rr = r0[:, None] + np.arange(n_rows)  # [G, R] pixel rows of each box
+    cc = c0[:, None] + np.arange(n_cols)  # [G, C]
+    dr = (rr - row[:, None])[:, :, None]
+    dc = (cc - col[:, None])[:, None, :]
+    along = dr * open_dir[:, 0, None, None] + dc * open_dir[:, 1, None, None]
+    across = dr * jaw_dir[:, 0, None, None] + dc * jaw_dir[:, 1, None, None]
+    inside = ((np.abs(along) <= (length / 6 + 1e-9)[:, None, None])
+              & (np.abs(across) <= (jaw / 2 + 1e-9)[:, None, None])
+              & (rr <= r1[:, None])[:, :, None] & (cc <= c1[:, None])[:, None, :])
+    g, i, j = np.nonzero(inside)
+    np.maximum.at(owner, rr[g, i] * width + cc[g, j], first + g)
+    ri, ci = np.round(row).astype(np.int64), np.round(col).astype(np.int64)
+    centre = np.flatnonzero((ri >= 0) & (ri < height) & (ci >= 0) & (ci < width))
+    np.maximum.at(owner, ri[centre] * width + ci[centre], first + centre)
+
+
 def draw_targets(
     rects: np.ndarray, shape: tuple[int, int], width_scale: float = WIDTH_SCALE
 ) -> dict[str, np.ndarray]:
@@ -90,31 +118,30 @@ def draw_targets(
     rectangles overwrite earlier ones. A pixel is filled when its centre lies inside (edges
     included); the centre pixel is always filled, so even a tiny rectangle leaves a peak.
     Non-finite or non-positive rectangles are ignored.
+
+    All rectangles at once: each pixel takes the values of the last rectangle that covers it,
+    tested over every rectangle's bounding box padded to the largest (a per-rectangle loop
+    cost ~8 ms an image of ~80 labels, most of the data loader's time).
     """
     height, width = shape
     maps = {k: np.zeros((height, width), np.float32) for k in ("pos", "cos", "sin", "width")}
     rects = np.asarray(rects, np.float64).reshape(-1, 5)
-    for row, col, angle, length, jaw in rects:
-        if not (np.isfinite([row, col, angle, length, jaw]).all() and length > 0 and jaw > 0):
-            continue
-        open_dir = np.array([-np.sin(angle), np.cos(angle)])
-        jaw_dir = np.array([np.cos(angle), np.sin(angle)])
-        half = np.abs(open_dir) * length / 6 + np.abs(jaw_dir) * jaw / 2  # bbox half-extent
-        r0, r1 = max(int(np.ceil(row - half[0] - 1e-9)), 0), min(int(np.floor(row + half[0] + 1e-9)), height - 1)
-        c0, c1 = max(int(np.ceil(col - half[1] - 1e-9)), 0), min(int(np.floor(col + half[1] + 1e-9)), width - 1)
-        inside = np.zeros((max(r1 - r0 + 1, 0), max(c1 - c0 + 1, 0)), bool)
-        if inside.size:
-            rr, cc = np.meshgrid(np.arange(r0, r1 + 1) - row, np.arange(c0, c1 + 1) - col, indexing="ij")
-            along = rr * open_dir[0] + cc * open_dir[1]
-            across = rr * jaw_dir[0] + cc * jaw_dir[1]
-            inside = (np.abs(along) <= length / 6 + 1e-9) & (np.abs(across) <= jaw / 2 + 1e-9)
-        values = (1.0, np.cos(2 * angle), np.sin(2 * angle), min(max(length / width_scale, 0.0), 1.0))
-        for key, value in zip(("pos", "cos", "sin", "width"), values):
-            if inside.size:
-                maps[key][r0 : r1 + 1, c0 : c1 + 1][inside] = value
-            ri, ci = int(round(row)), int(round(col))
-            if 0 <= ri < height and 0 <= ci < width:
-                maps[key][ri, ci] = value
+    with np.errstate(invalid="ignore"):
+        keep = np.isfinite(rects).all(axis=1) & (rects[:, 3] > 0) & (rects[:, 4] > 0)
+    order = np.flatnonzero(keep)
+    if order.size == 0:
+        return maps
+    row, col, angle, length, jaw = rects[order].T
+    owner = np.full(height * width, -1, np.int64)  # the last rectangle covering each pixel
+    for start in range(0, order.size, 64):  # chunks bound the padded boxes' memory
+        part = slice(start, start + 64)
+        _cover(owner, start, row[part], col[part], angle[part], length[part], jaw[part], height, width)
+    filled = owner >= 0
+    who = owner[filled]
+    values = {"pos": np.ones_like(angle), "cos": np.cos(2 * angle), "sin": np.sin(2 * angle),
+              "width": np.clip(length / width_scale, 0.0, 1.0)}
+    for key, value in values.items():
+        maps[key].reshape(-1)[filled] = value[who]
     return maps
 
 

@@ -87,6 +87,41 @@ def test_draw_targets_overwrite_clip_and_bad_rects() -> None:
     assert tiny["pos"].sum() == 1.0 and tiny["pos"][7, 9] == 1.0
 
 
+def _draw_targets_loop(rects: np.ndarray, shape: tuple[int, int]) -> dict[str, np.ndarray]:
+    """The rule of draw_targets written one rectangle at a time, later ones painted over."""
+    height, width = shape
+    maps = {k: np.zeros(shape, np.float32) for k in ("pos", "cos", "sin", "width")}
+    for row, col, angle, length, jaw in np.asarray(rects, np.float64):
+        if not (np.isfinite([row, col, angle, length, jaw]).all() and length > 0 and jaw > 0):
+            continue
+        rr, cc = np.meshgrid(np.arange(height) - row, np.arange(width) - col, indexing="ij")
+        along = rr * -np.sin(angle) + cc * np.cos(angle)
+        across = rr * np.cos(angle) + cc * np.sin(angle)
+        inside = (np.abs(along) <= length / 6 + 1e-9) & (np.abs(across) <= jaw / 2 + 1e-9)
+        ri, ci = int(round(row)), int(round(col))
+        if 0 <= ri < height and 0 <= ci < width:
+            inside[ri, ci] = True
+        values = (1.0, np.cos(2 * angle), np.sin(2 * angle), min(max(length / WIDTH_SCALE, 0.0), 1.0))
+        for key, value in zip(("pos", "cos", "sin", "width"), values):
+            maps[key][inside] = value
+    return maps
+
+
+def test_draw_targets_equals_painting_one_rectangle_at_a_time() -> None:
+    rng = np.random.default_rng(3)
+    shape = (48, 56)
+    for n in (1, 7, 150):  # 150: several chunks, overlaps across chunk borders
+        rects = np.stack([rng.uniform(-8, 60, n), rng.uniform(-8, 64, n), rng.uniform(-2, 2, n),
+                          rng.uniform(0.2, 80, n), rng.uniform(0.2, 20, n)], axis=1)
+        rects[::11, 3] = -1.0  # ignored
+        rects[::13, 0] = np.nan
+        rects[::17, :2] = np.round(rects[::17, :2]) + 0.5  # centres on pixel halves: rounding ties
+        got, want = draw_targets(rects, shape), _draw_targets_loop(rects, shape)
+        for key in want:
+            np.testing.assert_array_equal(got[key], want[key], err_msg=f"{key}, {n} rectangles")
+    assert draw_targets(np.zeros((0, 5)), shape)["pos"].sum() == 0
+
+
 def test_gaussian_blur_matches_reference_and_preserves_mass() -> None:
     img = np.zeros((41, 41), np.float32)
     img[20, 20] = 1.0
