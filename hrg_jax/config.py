@@ -96,6 +96,15 @@ class TrainConfig:
     synthetic_height_min: float = 0.35  # camera height above the table (m): near ...
     synthetic_height_max: float = 1.0  # ... and far views (the paper's key scenario)
     synthetic_tilt_max: float = 60.0  # camera tilt off the vertical, uniform in [0, max] degrees
+    synthetic_fovy_min: float = 45.0  # the camera's vertical field of view (degrees), uniform
+    synthetic_fovy_max: float = 70.0
+    # > 0: draw metres per pixel at the target (mm) in [min, max] instead of the camera height;
+    # the distance follows from the field of view (docs/DATA.md), the heights are then unused.
+    synthetic_scale_min_mm: float = 0.0
+    synthetic_scale_max_mm: float = 0.0
+    # > 0: the smallest object height and thickness (mm), below the defaults' 24 mm boxes and 30 mm
+    # rods: flat and thin objects (remotes, pens, glasses) as in Cornell (docs/DATA.md)
+    synthetic_min_size_mm: float = 0.0
     synthetic_depth: str = "noisy"  # noisy (the sensor model, docs/DATA.md) | perfect
     # m added to each side of a built-in label's opening (capped at the gripper's 8 cm): the
     # open fingers, not the contacts; human labels such as Cornell's are wider (docs/DATA.md)
@@ -144,6 +153,16 @@ class TrainConfig:
             kinds_from_spec(self.synthetic_kinds, self.synthetic_meshes)  # raises naming a bad kind
         if not 0 <= self.synthetic_label_margin <= 0.05:
             raise ValueError(f"--synthetic-label-margin must be in [0, 0.05] m, got {self.synthetic_label_margin}")
+        if not 5 <= self.synthetic_fovy_min <= self.synthetic_fovy_max < 120:
+            raise ValueError(f"--synthetic-fovy-min/max must satisfy 5 <= min <= max < 120 degrees, got "
+                             f"{self.synthetic_fovy_min}, {self.synthetic_fovy_max}")
+        if (self.synthetic_scale_min_mm > 0) != (self.synthetic_scale_max_mm > 0) or not (
+                0 <= self.synthetic_scale_min_mm <= self.synthetic_scale_max_mm <= 50):
+            raise ValueError(f"--synthetic-scale-min-mm/max-mm: both 0 (camera heights) or 0 < min <= max <= 50 "
+                             f"mm a pixel, got {self.synthetic_scale_min_mm}, {self.synthetic_scale_max_mm}")
+        if not (self.synthetic_min_size_mm == 0 or 10 <= self.synthetic_min_size_mm <= 30):
+            raise ValueError(f"--synthetic-min-size-mm must be 0 (the defaults) or in [10, 30] mm (fingertips "
+                             f"need 1 cm of object above the table), got {self.synthetic_min_size_mm}")
         if not 0 <= self.synthetic_tilt_max < 80:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.crop_size < 0:

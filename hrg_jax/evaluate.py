@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     module, variables = models.inference_model(spec, module, variables, precision, cfg.image_size)
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
     width_scale = float(spec.get("width_scale", WIDTH_SCALE))  # the model's own width normalisation
-    res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures,
+    keep = len(loader.dataset) if args.failures else args.figures
+    res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=keep,
                    width_scale=width_scale)
     channels = int(spec["input_channels"])
     ms = ms_per_image(make_predict(module, args.top_n, width_scale), variables, (cfg.image_size, cfg.image_size, channels))
@@ -143,17 +144,39 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         results["bad_samples"] = bad
     if cfg.dataset in SPLITS:
         results.update(cornell_split=resolve_split(cfg.dataset, cfg.split), fold=cfg.fold)
+    if args.failures:
+        results["failures"] = _write_failures(res["examples"], loader, out_dir / "failures.csv")
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     if args.figures:
         from hrg_jax.figures import save_figures
 
-        save_figures(res["examples"], out_dir / "figures", input_mode=cfg.input)
+        save_figures(res["examples"][: args.figures], out_dir / "figures", input_mode=cfg.input)
     leak = " [LEAKS LABEL POSITIONS: label-centred crop]" if results["label_crop_leak"] else ""
     leak += f" [{n_bad} bad samples/lines skipped]" if n_bad else ""
     print(f"[evaluate] {spec['model']} on {cfg.dataset}/{args.split}: accuracy {res['accuracy']:.4f} "
           f"(top-{args.top_n} {res['accuracy_topn']:.4f}), {res['n_images']} images, "
           f"{ms:.2f} ms/image{leak} -> {out_dir / 'results.json'}", flush=True)
     return results
+
+
+def _write_failures(examples: list[dict[str, Any]], loader: Any, path: Path) -> dict[str, int]:
+    """failures.csv (one row per image: its sample id, category, IoU, angle, opening ratio)."""
+    import csv
+
+    from hrg_jax.failures import classify_examples, counts
+
+    rows = classify_examples(examples)
+    ids, names = loader.dataset.indices, getattr(loader.dataset.source, "names", None)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["image", "sample", "category", "best_iou", "angle_deg", "opening_ratio", "q_max"])
+        w.writeheader()
+        for r in rows:
+            index = int(ids[r["image"]])
+            w.writerow({**r, "sample": names[index] if names else index})
+    summary = counts(rows)
+    print("[evaluate] top-1 failure modes: " + ", ".join(f"{k} {v}" for k, v in summary.items()) + f" -> {path}",
+          flush=True)
+    return summary
 
 
 def run_folds(args: argparse.Namespace) -> dict[str, Any]:
@@ -233,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")
     ap.add_argument("--folds", nargs="+", default=None, help="fold workdirs: report their mean and std")
+    ap.add_argument("--failures", action="store_true",
+                    help="classify each wrong top-1 grasp (no grasp, off the labels, wrong angle, too narrow or wide, "
+                         "misplaced): failures.csv and counts in results.json")
     ap.add_argument("--out", default=None, help="folder for results.json (default: the model directory)")
     return ap
 

@@ -1,6 +1,7 @@
 """From a TrainConfig to loaders: dataset choice, split, built-in data cache, batch loaders."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -25,8 +26,15 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
     kinds = kinds_from_spec(cfg.synthetic_kinds, cfg.synthetic_meshes)
     render = synthetic.RenderConfig(size=cfg.synthetic_size, rgb=cfg.synthetic_rgb,
                                     height=(cfg.synthetic_height_min, cfg.synthetic_height_max),
-                                    tilt_deg=(0.0, cfg.synthetic_tilt_max), label_margin=cfg.synthetic_label_margin)
+                                    tilt_deg=(0.0, cfg.synthetic_tilt_max), label_margin=cfg.synthetic_label_margin,
+                                    fovy_deg=(cfg.synthetic_fovy_min, cfg.synthetic_fovy_max),
+                                    scale=(1e-3 * cfg.synthetic_scale_min_mm, 1e-3 * cfg.synthetic_scale_max_mm)
+                                    if cfg.synthetic_scale_min_mm > 0 else None)
     sc = SceneConfig(max_objects=cfg.synthetic_objects, kinds=kinds, mesh_dir=cfg.synthetic_meshes)
+    if cfg.synthetic_min_size_mm > 0:  # thinner and flatter objects: lower bounds only, the upper ones kept
+        size = 1e-3 * cfg.synthetic_min_size_mm
+        sc = dataclasses.replace(sc, half_height=(size / 2, sc.half_height[1]), radius=(size / 2, sc.radius[1]),
+                                 thickness=(size, sc.thickness[1]), irregular_height=(size, sc.irregular_height[1]))
     return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
 
 

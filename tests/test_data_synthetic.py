@@ -165,3 +165,41 @@ def test_label_margin_widens_openings_up_to_the_gripper(tmp_path):
     assert np.median(wide[:, 3] - narrow[:, 3]) > 1.0  # px: 3.4 cm more span at ~5 mm a pixel, below the cap
     with pytest.raises(ValueError, match="label-margin"):
         TrainConfig(synthetic_label_margin=0.2).validate()
+
+
+def test_scale_mode_fixes_pixel_size_across_fields_of_view(tmp_path):
+    """--synthetic-scale-*-mm: the camera distance follows the drawn lens, metres per pixel stay in range."""
+    import dataclasses
+    import json
+
+    from hrg_jax.config import TrainConfig
+    from hrg_jax.pipeline import synthetic_dir
+
+    rc = synthetic.RenderConfig(size=64, fovy_deg=(20.0, 70.0), scale=(0.003, 0.004))
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        pos, rot, fovy, _tilt = synthetic.sample_camera(rng, rc)
+        fy = 32 / np.tan(np.deg2rad(fovy) / 2)
+        assert 0.003 <= np.linalg.norm(synthetic._target_of(pos, rot) - pos) / fy <= 0.004 + 1e-12
+    # without a scale the draws (and so every cached set) are those of the camera heights
+    default = synthetic.RenderConfig(size=64)
+    assert "scale" not in synthetic.render_settings(default)
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    target = (*a.uniform(-default.xy_offset, default.xy_offset, 2),)
+    distance = a.uniform(*default.height)
+    pos, *_ = synthetic.sample_camera(b, default)
+    assert np.isclose(np.linalg.norm(pos - np.array([*target, synthetic.TABLE_TOP_Z])), distance)
+    cfg = TrainConfig(synthetic_num=2, synthetic_size=48, synthetic_rgb="raycast", synthetic_fovy_min=25.0,
+                      synthetic_fovy_max=30.0, synthetic_scale_min_mm=4.0, synthetic_scale_max_mm=4.5).validate()
+    cams = [json.loads(p.read_text()) for p in sorted(synthetic_dir(cfg, tmp_path).glob("*/*_camera.json"))]
+    assert cams and all(25 <= c["fovy_deg"] <= 30 and 0.004 <= c["m_per_px"] <= 0.0045 + 1e-9 for c in cams)
+    thin = dataclasses.replace(cfg, synthetic_min_size_mm=12.0).validate()
+    scene = json.loads((synthetic_dir(thin, tmp_path) / "synthetic.json").read_text())["scene"]
+    assert scene["half_height"] == [0.006, wconfig.SceneConfig.half_height[1]] and scene["radius"][0] == 0.006
+    assert scene["thickness"][0] == scene["irregular_height"][0] == 0.012
+    with pytest.raises(ValueError, match="min-size"):
+        TrainConfig(synthetic_min_size_mm=5.0).validate()
+    with pytest.raises(ValueError, match="scale"):
+        TrainConfig(synthetic_scale_min_mm=3.0).validate()
+    with pytest.raises(ValueError, match="fovy"):
+        TrainConfig(synthetic_fovy_min=80.0, synthetic_fovy_max=60.0).validate()

@@ -48,6 +48,10 @@ class RenderConfig:
     size: int = 224
     fovy_deg: tuple[float, float] = (45.0, 70.0)
     height: tuple[float, float] = (0.35, 1.0)   # camera distance to its target (m): near and far
+    # Instead of ``height``: metres per pixel at the target (m), the distance then follows from
+    # the drawn field of view, so narrow and wide lenses see objects at the same pixel sizes
+    # (a narrow one from farther: the nearly linear table slope of a window of a real frame).
+    scale: tuple[float, float] | None = None
     tilt_deg: tuple[float, float] = (0.0, 60.0)  # Jacquard's views are near vertical, Cornell's ~55 deg
     xy_offset: float = 0.03
     max_oblique_deg: float = 65.0     # labels seen more obliquely than this are dropped
@@ -105,10 +109,12 @@ def _texture(rng: np.random.Generator, size: int) -> np.ndarray:
 def sample_camera(rng: np.random.Generator, rc: RenderConfig) -> tuple[np.ndarray, np.ndarray, float, float]:
     """(position, rotation camera->world, vertical fov in degrees, tilt in radians) of a view."""
     target = (*rng.uniform(-rc.xy_offset, rc.xy_offset, 2), TABLE_TOP_Z)
-    distance = rng.uniform(*rc.height)
+    distance = rng.uniform(*(rc.height if rc.scale is None else rc.scale))
     tilt = np.deg2rad(rng.uniform(*rc.tilt_deg))
     azimuth, roll = rng.uniform(-np.pi, np.pi, 2)
     fovy = float(rng.uniform(*rc.fovy_deg))
+    if rc.scale is not None:  # the draw was metres per pixel: distance = scale * focal length (px)
+        distance *= camera.CameraIntrinsics(rc.size, rc.size, fovy).fy
     pos, rot = camera.look_at_camera(target, distance, float(tilt), float(azimuth), float(roll))
     return pos, rot, fovy, float(tilt)
 
@@ -243,7 +249,7 @@ def generate(out: str | Path, num: int, seed: int = 0, rc: RenderConfig = Render
             results = list(tqdm(pool.imap(_write_one, jobs, chunksize=4), **bar))
     objs, grs, backends, scales = zip(*results) if results else ((), (), (), ())
     kept = [m for m, g in zip(scales, grs) if g]
-    meta = {"format_version": FORMAT_VERSION, "num": num, "seed": seed, "render": asdict(rc),
+    meta = {"format_version": FORMAT_VERSION, "num": num, "seed": seed, "render": render_settings(rc),
             "scene": asdict(sc), "rgb_backend": sorted(set(backends)),
             "mean_objects": float(np.mean(objs)) if objs else 0.0,
             "mean_grasps": float(np.mean(grs)) if grs else 0.0,
@@ -256,18 +262,27 @@ def generate(out: str | Path, num: int, seed: int = 0, rc: RenderConfig = Render
     return out
 
 
+def render_settings(rc: RenderConfig) -> dict:
+    """The render settings as saved and hashed; ``scale`` only when set, so sets made before it
+    existed keep their cache key."""
+    settings = asdict(rc)
+    if settings["scale"] is None:
+        del settings["scale"]
+    return settings
+
+
 def ensure(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = RenderConfig(),
            sc: SceneConfig = SceneConfig()) -> Path:
     """Path of a cached synthetic set with these settings, generating it first if absent."""
-    settings = json.dumps([asdict(rc), asdict(sc)], sort_keys=True, default=list)
+    settings = json.dumps([render_settings(rc), asdict(sc)], sort_keys=True, default=list)
     key = f"synthetic_n{num}_s{seed}_px{rc.size}_{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
     path = Path(cache_dir) / key
     meta = path / "synthetic.json"
     if meta.is_file():
         m = json.loads(meta.read_text())
-        same = lambda saved, cfg: saved == json.loads(json.dumps(asdict(cfg), default=list))  # noqa: E731
+        same = lambda saved, settings: saved == json.loads(json.dumps(settings, default=list))  # noqa: E731
         if (m.get("format_version") == FORMAT_VERSION and m.get("num") == num and m.get("seed") == seed
-                and same(m.get("render"), rc) and same(m.get("scene"), sc)):
+                and same(m.get("render"), render_settings(rc)) and same(m.get("scene"), asdict(sc))):
             return path
         log.warning("%s was made with other settings: generating it again", path)
     log.info("generating %d synthetic images into %s", num, path)
