@@ -23,7 +23,7 @@ from typing import Any
 
 from hrg_jax import models
 from hrg_jax.ablate_report import write_curve, write_outputs
-from hrg_jax.config import TrainConfig
+from hrg_jax.config import SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
 from hrg_jax.train import train
 
@@ -76,15 +76,18 @@ _PAPER_ARMS = [
     Arm("HRG-Net (no fusion)", "hrgnet_w48", {"layer_fusion": False}),
 ]
 
-# Which realism of the built-in data matters on real images (docs/DATA.md): each arm turns one
-# randomisation off; "none" turns all three off. Same model, budget and seeds everywhere.
+# Which realism of the built-in data matters on real images (docs/DATA.md): the quick preset's
+# data, and each arm takes one of its choices back to the plainer one. Same model, budget, seeds.
+_OLD_CAMERAS = {"synthetic_scale_min_mm": 0.0, "synthetic_scale_max_mm": 0.0, "synthetic_tilt_max": 60.0,
+                "synthetic_fovy_min": 45.0, "synthetic_height_min": 0.2, "synthetic_height_max": 0.55}
 _REALISM_ARMS = [
     Arm("everything", "hrgnet_tiny"),
+    Arm("wide lenses near, tilt 0-60", "hrgnet_tiny", config=_OLD_CAMERAS),
+    Arm("labels 0.8 cm past the contacts", "hrgnet_tiny", config={"synthetic_label_margin": 0.008}),
+    Arm("objects from 2.4 cm", "hrgnet_tiny", config={"synthetic_min_size_mm": 0.0}),
     Arm("no camera tilt", "hrgnet_tiny", config={"synthetic_tilt_max": 0.0}),
     Arm("no sensor noise", "hrgnet_tiny", config={"synthetic_depth": "perfect"}),
     Arm("primitives only", "hrgnet_tiny", config={"synthetic_kinds": "primitives"}),
-    Arm("none of the three", "hrgnet_tiny", config={"synthetic_tilt_max": 0.0, "synthetic_depth": "perfect",
-                                                    "synthetic_kinds": "primitives"}),
 ]
 
 # The paper's arms on real RGB (the Cornell crops), sized for 2 CPU cores. At 112 px, batch 16,
@@ -133,8 +136,7 @@ PRESETS: dict[str, GridSpec] = {
     # give the real samples with --real cornell=DIR --real jacquard=DIR.
     "realism": GridSpec(_REALISM_ARMS, ["d"], [0, 1], dict(
         image_size=96, batch_size=16, epochs=20, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
-        synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", synthetic_height_min=0.2,
-        synthetic_height_max=0.55, eval_every=10)),
+        synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", **SIM2REAL_DATA, eval_every=10)),
     # The paper's ablation on real images: 7 arms x 3 seeds on the fixed split of the Cornell
     # crops (give --data-dir); 1 h 50 min on the 2-core EPYC.
     "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),

@@ -11,6 +11,21 @@ from typing import Any
 from hrg_jax.data.kinds import check_input_mode, resolve_split
 from hrg_jax.world.config import kinds_from_spec
 
+# The built-in data that transfers to real depth images (docs/DATA.md, "Where Cornell transfer
+# is lost"): cameras tilted up to 70 deg (Cornell's ~55 well inside), lenses of 20-70 deg with
+# the distance set by a drawn 1.5-4.5 mm a pixel (a narrow lens from far sees the nearly linear
+# table slope of a window of a real frame), labels 1.5 cm wider than the contacts each side
+# (hand-drawn openings), and objects from 1 cm tall and thick (pens, remotes).
+SIM2REAL_DATA: dict[str, Any] = {
+    "synthetic_tilt_max": 70.0,
+    "synthetic_fovy_min": 20.0,
+    "synthetic_fovy_max": 70.0,
+    "synthetic_scale_min_mm": 1.5,
+    "synthetic_scale_max_mm": 4.5,
+    "synthetic_label_margin": 0.015,
+    "synthetic_min_size_mm": 10.0,
+}
+
 # Presets change defaults; flags given on the command line still win.
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's implementation details (§III): AdamW 1e-4, wd 5e-2, 224 px, batch 32, 50 epochs.
@@ -27,11 +42,23 @@ PRESETS: dict[str, dict[str, Any]] = {
         "synthetic_num": 2400,
         "synthetic_size": 96,
         "synthetic_rgb": "raycast",  # GL rendering costs ~1 s an image on a CPU
-        # At 96 px a camera at 0.2-0.55 m sees objects at the pixel sizes a 224 px camera has
-        # at 0.45-1.25 m (~5 mm a pixel when far), still near and far views.
-        "synthetic_height_min": 0.2,
-        "synthetic_height_max": 0.55,
+        **SIM2REAL_DATA,
         "eval_every": 4,
+    },
+    # The stronger built-in recipe: HRG-Net W18-small, the same data at twice the scenes, longer.
+    "sim2real": {
+        "model": "hrgnet_w18_small",
+        "image_size": 96,
+        "batch_size": 16,
+        "epochs": 25,
+        "lr": 2e-3,
+        "lr_schedule": "cosine",
+        "weight_decay": 1e-4,
+        "synthetic_num": 6000,
+        "synthetic_size": 96,
+        "synthetic_rgb": "raycast",
+        **SIM2REAL_DATA,
+        "eval_every": 5,
     },
     # Real RGB images: HRG-Net W18-small on the Cornell crops (docs/DATA.md, docs/RESULTS.md),
     # 36 min on the 2-core EPYC.

@@ -118,7 +118,8 @@ def test_bfloat16_train_step_follows_float32() -> None:
             out, _ = m.apply({**v, "params": p}, x, train=True, mutable=["batch_stats"])
             return sum(jnp.mean(jnp.square(out[k] - 0.5)) for k in layers.HEADS)
 
-        return jnp.concatenate([g.ravel() for g in jax.tree_util.tree_leaves(jax.grad(loss)(v["params"]))])
+        leaves = jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(v["params"]))  # one compile, not op by op
+        return jnp.concatenate([g.ravel() for g in leaves])
 
     g32, g16 = grads(m32), grads(m16)
     cos = float(jnp.dot(g32, g16) / (jnp.linalg.norm(g32) * jnp.linalg.norm(g16)))

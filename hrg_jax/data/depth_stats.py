@@ -1,10 +1,10 @@
 """Depth statistics of what a model sees: real against built-in views (docs/DATA.md).
 
     python -m hrg_jax.data.depth_stats --set cornell=cornell:../shared/data/cornell_samples:256 \
-        --set built-in=synthetic:runs/quick/data/synthetic_n2400_s0_px96_13ccd99c --size 96 --out runs/depth_stats
+        --set built-in=synthetic:runs/quick/data --size 96 --out runs/depth_stats
 
 Each ``--set NAME=KIND:DIR[:WINDOW]`` (KIND: cornell, jacquard or synthetic, a generated
-built-in set) is read through the same loader as training and evaluation (``WINDOW``: a
+built-in set or a cache folder holding one, such as ``WORKDIR/data``) is read through the same loader as training and evaluation (``WINDOW``: a
 centred window of that many source pixels, resized to ``--size``; without it the dataset's
 protocol), so the numbers describe the network's input exactly. Per image, a
 plane is fitted to the depth by least squares, trimmed three times to the pixels within
@@ -107,8 +107,15 @@ def set_stats(spec: DepthSet, size: int, limit: int) -> list[dict[str, float]]:
     from hrg_jax.data import build_dataset
 
     kind = "jacquard" if spec.kind == "synthetic" else spec.kind  # built-in data is in Jacquard format
+    data_dir = Path(spec.data_dir)
+    cached = sorted(data_dir.glob("synthetic_*/synthetic.json")) if spec.kind == "synthetic" else []
+    if spec.kind == "synthetic" and not (data_dir / "synthetic.json").is_file():
+        if len(cached) != 1:  # a cache root such as WORKDIR/data: it must hold exactly one set
+            raise ValueError(f"{data_dir}: expected a built-in set (synthetic.json) or a cache folder with "
+                             f"exactly one, found {len(cached)}")
+        data_dir = cached[0].parent
     depth = "stereo" if spec.kind in ("synthetic", "jacquard") else "perfect"  # built-in: the sensor model's
-    train, val = build_dataset(kind, spec.data_dir, input_mode="d", output_size=size, depth=depth,
+    train, val = build_dataset(kind, data_dir, input_mode="d", output_size=size, depth=depth,
                                crop_size=spec.window, split="auto")
     rows = []
     for ds in (val, train):
@@ -143,7 +150,11 @@ def plot(rows: list[dict], names: list[str], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(STATS), figsize=(3.2 * len(STATS), 2.8))
+    cols = (len(STATS) + 1) // 2
+    fig, grid = plt.subplots(2, cols, figsize=(3.4 * cols, 5.6))
+    axes = grid.ravel()
+    for ax in axes[len(STATS):]:
+        ax.axis("off")
     for ax, stat in zip(axes, STATS):
         values = {n: np.array([r[stat] for r in rows if r["set"] == n], float) for n in names}
         finite = np.concatenate([v[np.isfinite(v)] for v in values.values()])
