@@ -21,10 +21,10 @@ import numpy as np
 from hrg_jax import models
 from hrg_jax.config import TrainConfig, load_config
 from hrg_jax.data import KINDS, SPLITS, resolve_split
-from hrg_jax.data.preprocess import matched_crop_size, protocol_crop_size
+from hrg_jax.data.preprocess import matched_crop_size, preprocess_spec, protocol_crop_size
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.metrics import grasp_correct
-from hrg_jax.pipeline import make_split_loader
+from hrg_jax.pipeline import config_pixel_scale, make_split_loader
 from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, enable_onednn, resolve_precision
 from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
 
@@ -63,6 +63,9 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
             "source": f"{sub} checkpoint"}
     if (path / "model.json").is_file():  # the run's recorded input protocol and pixel scale
         spec["preprocess"] = models.read_spec(path).get("preprocess")
+    else:  # a run not exported yet: the same record, from its config and cached built-in data
+        spec["preprocess"] = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, cfg.crop_size,
+                                             config_pixel_scale(cfg, path))
     return spec, module, variables, cfg
 
 

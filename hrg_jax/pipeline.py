@@ -14,11 +14,12 @@ from hrg_jax.world.config import SceneConfig, kinds_from_spec
 log = logging.getLogger("hrg_jax.pipeline")
 
 
-def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
+def synthetic_dir(cfg: TrainConfig, workdir: Path, generate: bool = True) -> Path:
     """The built-in dataset of this config, generated (with a progress bar) and cached if absent.
 
     `--data-dir` with synthetic data: a generated set (it holds synthetic.json) or a cache root
-    shared by several runs; without it the cache is `WORKDIR/data`.
+    shared by several runs; without it the cache is `WORKDIR/data`. ``generate=False``: only
+    where it is (or would be) cached.
     """
     if cfg.data_dir and (Path(cfg.data_dir) / "synthetic.json").is_file():
         return Path(cfg.data_dir)
@@ -35,6 +36,8 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path) -> Path:
         size = 1e-3 * cfg.synthetic_min_size_mm
         sc = dataclasses.replace(sc, half_height=(size / 2, sc.half_height[1]), radius=(size / 2, sc.radius[1]),
                                  thickness=(size, sc.thickness[1]), irregular_height=(size, sc.irregular_height[1]))
+    if not generate:
+        return synthetic.cache_path(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
     return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
 
 
@@ -93,12 +96,24 @@ def make_split_loader(cfg: TrainConfig, workdir: Path, split: str, batch_size: i
 
 def training_pixel_scale(loader: Loader) -> float | None:
     """Median metres per input pixel of a built-in training set (from its synthetic.json), else None."""
+    return _pixel_scale(Path(loader.dataset.meta.get("data_dir", "")), loader.dataset.output_size)
+
+
+def config_pixel_scale(cfg: TrainConfig, workdir: Path) -> float | None:
+    """The same for a run's config, read from its cached built-in set (None if absent or real data):
+    what a checkpoint of a run not exported yet was trained at."""
+    if cfg.dataset != "synthetic":
+        return None
+    return _pixel_scale(synthetic_dir(cfg, workdir, generate=False), cfg.image_size)
+
+
+def _pixel_scale(data_dir: Path, output_size: int) -> float | None:
     import json
 
-    meta = Path(loader.dataset.meta.get("data_dir", "")) / "synthetic.json"
+    meta = data_dir / "synthetic.json"
     if not meta.is_file():
         return None
     info = json.loads(meta.read_text())
     scale = info.get("m_per_px")
     # m/px of the written images; inputs are the whole image resized to output_size.
-    return None if not scale else scale["median"] * info["render"]["size"] / loader.dataset.output_size
+    return None if not scale else scale["median"] * info["render"]["size"] / output_size

@@ -59,3 +59,12 @@ def test_evaluate_training_workdir(tmp_path: Path) -> None:
         assert res["checkpoint_step"] == result.step
         assert res["accuracy"] == pytest.approx(result.val["accuracy"])  # same split, same model, same metric
         assert res["n_images"] == result.val["n_images"]
+    # A run not exported yet (model.json absent, as during training): its checkpoint is shown real
+    # images at the training scale all the same, read from the cached built-in set.
+    from hrg_jax.evaluate import load_model
+    from hrg_jax.pipeline import config_pixel_scale
+
+    exported = load_model(tmp_path / "run", "final")[0]["preprocess"]
+    (tmp_path / "run" / "model.json").rename(tmp_path / "model.json.away")
+    during = load_model(tmp_path / "run", "latest")[0]["preprocess"]
+    assert during == exported and during["m_per_px"] == pytest.approx(config_pixel_scale(cfg, tmp_path / "run"))

@@ -271,12 +271,18 @@ def render_settings(rc: RenderConfig) -> dict:
     return settings
 
 
+def cache_path(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = RenderConfig(),
+               sc: SceneConfig = SceneConfig()) -> Path:
+    """Where the set with these settings is cached under ``cache_dir`` (made or not)."""
+    settings = json.dumps([render_settings(rc), asdict(sc)], sort_keys=True, default=list)
+    key = f"synthetic_n{num}_s{seed}_px{rc.size}_{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
+    return Path(cache_dir) / key
+
+
 def ensure(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = RenderConfig(),
            sc: SceneConfig = SceneConfig()) -> Path:
     """Path of a cached synthetic set with these settings, generating it first if absent."""
-    settings = json.dumps([render_settings(rc), asdict(sc)], sort_keys=True, default=list)
-    key = f"synthetic_n{num}_s{seed}_px{rc.size}_{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
-    path = Path(cache_dir) / key
+    path = cache_path(cache_dir, num, seed, rc, sc)
     meta = path / "synthetic.json"
     if meta.is_file():
         m = json.loads(meta.read_text())
