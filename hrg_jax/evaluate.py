@@ -22,6 +22,7 @@ from hrg_jax import models
 from hrg_jax.config import TrainConfig, load_config
 from hrg_jax.data import KINDS, SPLITS, resolve_split
 from hrg_jax.data.preprocess import matched_crop_size, preprocess_spec, protocol_crop_size
+from hrg_jax.failures import failure_rows
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import config_pixel_scale, make_split_loader
@@ -92,13 +93,15 @@ def ms_per_image(predict: Any, variables: Any, shape: tuple[int, ...], repeats: 
 
 
 def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size: int,
-             keep_examples: int = 0, width_scale: float = WIDTH_SCALE) -> dict[str, Any]:
-    """Accuracy over a loader; optionally keeps the first examples for figures."""
+             keep_examples: int = 0, width_scale: float = WIDTH_SCALE, failures: bool = False) -> dict[str, Any]:
+    """Accuracy over a loader; optionally keeps the first examples for figures, and with
+    ``failures`` one row per image of why its top-1 grasp failed (hrg_jax.failures)."""
     predict = make_predict(module, top_n, width_scale)
     placement = Placement.create(1)
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
     top1, topn, n = 0, 0, 0
     examples: list[dict[str, np.ndarray]] = []
+    rows: list[dict[str, Any]] = []
     for batch, count, dev in eval_batches(loader, placement, batch_size):
         out, dec = predict(variables, dev["image"])
         c1, cn = correct(dec.rects, dec.valid, dev["grasps"], dev["grasps_valid"])
@@ -111,7 +114,12 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
                              "grasps_valid": np.asarray(batch["grasps_valid"][i]),
                              "pred": np.asarray(dec.rects[i]), "pred_valid": np.asarray(dec.valid[i]),
                              "correct": bool(c1[i]), **{k: np.asarray(out[k][i]) for k in MAPS}})
-    return {"accuracy": top1 / n, "accuracy_topn": topn / n, "n_images": n, "examples": examples}
+        if failures:
+            rows += failure_rows(np.asarray(dec.rects[:count, 0]), np.asarray(dec.valid[:count, 0]),
+                                 np.asarray(batch["grasps"][:count]), np.asarray(batch["grasps_valid"][:count]),
+                                 c1, np.asarray(out["pos"][:count]).max(axis=(1, 2)), first=n - count)
+    return {"accuracy": top1 / n, "accuracy_topn": topn / n, "n_images": n, "examples": examples,
+            "failures": rows}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -124,9 +132,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     module, variables = models.inference_model(spec, module, variables, precision, cfg.image_size)
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
     width_scale = float(spec.get("width_scale", WIDTH_SCALE))  # the model's own width normalisation
-    keep = len(loader.dataset) if args.failures else args.figures
-    res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=keep,
-                   width_scale=width_scale)
+    res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures,
+                   width_scale=width_scale, failures=args.failures)
     channels = int(spec["input_channels"])
     ms = ms_per_image(make_predict(module, args.top_n, width_scale), variables, (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or args.path)
@@ -148,12 +155,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if cfg.dataset in SPLITS:
         results.update(cornell_split=resolve_split(cfg.dataset, cfg.split), fold=cfg.fold)
     if args.failures:
-        results["failures"] = _write_failures(res["examples"], loader, out_dir / "failures.csv")
+        results["failures"] = _write_failures(res["failures"], loader, out_dir / "failures.csv")
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     if args.figures:
         from hrg_jax.figures import save_figures
 
-        save_figures(res["examples"][: args.figures], out_dir / "figures", input_mode=cfg.input)
+        save_figures(res["examples"], out_dir / "figures", input_mode=cfg.input)
     leak = " [LEAKS LABEL POSITIONS: label-centred crop]" if results["label_crop_leak"] else ""
     leak += f" [{n_bad} bad samples/lines skipped]" if n_bad else ""
     print(f"[evaluate] {spec['model']} on {cfg.dataset}/{args.split}: accuracy {res['accuracy']:.4f} "
@@ -162,13 +169,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return results
 
 
-def _write_failures(examples: list[dict[str, Any]], loader: Any, path: Path) -> dict[str, int]:
+def _write_failures(rows: list[dict[str, Any]], loader: Any, path: Path) -> dict[str, int]:
     """failures.csv (one row per image: its sample id, category, IoU, angle, opening ratio)."""
     import csv
 
-    from hrg_jax.failures import classify_examples, counts
+    from hrg_jax.failures import counts
 
-    rows = classify_examples(examples)
     ids, names = loader.dataset.indices, getattr(loader.dataset.source, "names", None)
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["image", "sample", "category", "best_iou", "angle_deg", "opening_ratio", "q_max"])

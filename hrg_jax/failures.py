@@ -31,7 +31,10 @@ def classify(pred: np.ndarray, pred_valid: bool, grasps: np.ndarray, grasps_vali
     labels = np.asarray(grasps)[np.asarray(grasps_valid, bool)]
     row: dict[str, Any] = {"category": "correct" if correct else "no grasp", "best_iou": math.nan,
                            "angle_deg": math.nan, "opening_ratio": math.nan}
-    if not pred_valid or not len(labels):
+    if not pred_valid:
+        return row
+    if not len(labels):
+        row["category"] = "correct" if correct else "off the labels"
         return row
     iou = np.asarray(rect_iou(pred[None], labels))
     angle = np.degrees(np.asarray(angle_difference(pred[2], labels[:, 2])))
@@ -53,13 +56,11 @@ def classify(pred: np.ndarray, pred_valid: bool, grasps: np.ndarray, grasps_vali
     return row
 
 
-def classify_examples(examples: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per kept example of ``hrg_jax.evaluate.evaluate``, with its Q peak."""
-    rows = []
-    for i, e in enumerate(examples):
-        row = classify(e["pred"][0], bool(e["pred_valid"][0]), e["grasps"], e["grasps_valid"], e["correct"])
-        rows.append({"image": i, **row, "q_max": float(np.max(e["pos"]))})
-    return rows
+def failure_rows(pred: np.ndarray, pred_valid: np.ndarray, grasps: np.ndarray, grasps_valid: np.ndarray,
+                 correct: np.ndarray, q_max: np.ndarray, first: int = 0) -> list[dict[str, Any]]:
+    """One row per image of a batch (top-1 ``pred [N, 5]``, labels ``[N, G, 5]``), numbered from ``first``."""
+    return [{"image": first + i, **classify(pred[i], bool(pred_valid[i]), grasps[i], grasps_valid[i], bool(correct[i])),
+             "q_max": float(q_max[i])} for i in range(len(pred))]
 
 
 def counts(rows: list[dict[str, Any]]) -> dict[str, int]:

@@ -33,6 +33,11 @@ def test_each_failure_mode(pred: list, valid: bool, correct: bool, category: str
     assert counts([row])[category] == 1 and sum(counts([row]).values()) == 1 and list(counts([row])) == list(CATEGORIES)
 
 
+def test_a_grasp_on_an_image_without_labels_is_off_the_labels() -> None:
+    row = classify(LABEL[0].astype(np.float32), True, np.zeros((2, 5)), np.array([False, False]), False)
+    assert row["category"] == "off the labels"
+
+
 def test_released_ggcnn_failures_on_real_cornell(converted_ggcnn: Path, real_cornell_dir: Path, tmp_path: Path) -> None:
     from hrg_jax.evaluate import main as evaluate_main
 

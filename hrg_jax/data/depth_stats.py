@@ -4,9 +4,9 @@
         --set built-in=synthetic:runs/quick/data --size 96 --out runs/depth_stats
 
 Each ``--set NAME=KIND:DIR[:WINDOW]`` (KIND: cornell, jacquard or synthetic, a generated
-built-in set or a cache folder holding one, such as ``WORKDIR/data``) is read through the same loader as training and evaluation (``WINDOW``: a
-centred window of that many source pixels, resized to ``--size``; without it the dataset's
-protocol), so the numbers describe the network's input exactly. Per image, a
+built-in set or a cache folder holding one, such as ``WORKDIR/data``) is read through the
+same loader as training and evaluation (``WINDOW``: a centred window of that many source
+pixels, resized to ``--size``; without it the dataset's protocol), so the numbers describe the network's input exactly. Per image, a
 plane is fitted to the depth by least squares, trimmed three times to the pixels within
 1 cm of it (the table), then a quadric surface twice the same way (a range image's table is
 curved), and the image is described by:
@@ -108,9 +108,9 @@ def set_stats(spec: DepthSet, size: int, limit: int) -> list[dict[str, float]]:
 
     kind = "jacquard" if spec.kind == "synthetic" else spec.kind  # built-in data is in Jacquard format
     data_dir = Path(spec.data_dir)
-    cached = sorted(data_dir.glob("synthetic_*/synthetic.json")) if spec.kind == "synthetic" else []
     if spec.kind == "synthetic" and not (data_dir / "synthetic.json").is_file():
-        if len(cached) != 1:  # a cache root such as WORKDIR/data: it must hold exactly one set
+        cached = sorted(data_dir.glob("synthetic_*/synthetic.json"))  # a cache root such as WORKDIR/data
+        if len(cached) != 1:
             raise ValueError(f"{data_dir}: expected a built-in set (synthetic.json) or a cache folder with "
                              f"exactly one, found {len(cached)}")
         data_dir = cached[0].parent
