@@ -58,7 +58,7 @@ class SceneConfig:
     wall_thickness: tuple[float, float] = (0.004, 0.008)
     # User meshes (shapes.load_mesh_library): kinds "mesh" / "mesh:<name>".
     mesh_dir: str | None = None
-    mesh_size: tuple[float, float] = (0.04, 0.10)  # longest bounding-box side of a mesh object
+    mesh_size: tuple[float, float] | None = (0.04, 0.10)  # longest bounding-box side; None: the file's size
     mesh_max_parts: int = 8
     # General grasp labeller (hrg_jax.world.labeller).
     labeller: str = "auto"            # "auto": analytic for primitives; "geometric": all kinds

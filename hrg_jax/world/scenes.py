@@ -33,6 +33,7 @@ class ObjectSpec:
     parts: tuple[Part, ...]
     height: float              # top of the object above the table
     radius: float              # bounding circle radius of the footprint
+    mass: float | None = None  # kg; None: SceneConfig.density times the parts' volume
 
     @property
     def quat(self) -> tuple[float, float, float, float]:
