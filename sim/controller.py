@@ -143,7 +143,7 @@ def final_phases(cfg: "SimConfigLike", best: Plan) -> list[tuple[jax.Array, int,
     goal = jnp.concatenate([best.xyz, best.psi[None]])
     lift = goal.at[2].add(cfg.lift_height)
     lift_rate = cfg.lift_height / max(cfg.lift_steps * 0.7, 1.0)
-    closed = jnp.zeros_like(best.opening)
+    closed = jnp.full_like(best.opening, cfg.close_command)
     return [
         (goal, cfg.descend_steps, cfg.final_speed * dt, grip_open(best)),
         (goal, cfg.close_steps, cfg.final_speed * dt, closed),

@@ -18,14 +18,17 @@ from sim import controller, robot, tasks
 
 
 # Object kinds the simulator builds: those of the scene world (hrg_jax.world) made of primitive parts (the
-# irregular "U" channel is three boxes). The generator's "prism", "wedge" and the other
-# irregular kinds (blob, rock, rock_cluster, extrusion, mug, bowl, pan) and user meshes are
-# convex meshes, whose vertices MJX fixes when the model is put on the device, so one batched
-# model cannot give each env its own mesh size.
+# irregular "U" channel is three boxes), and "mesh:<name>", an object of SimConfig.mesh_dir at
+# its own size (YCB's convex parts). The generator's "prism", "wedge" and the other irregular
+# kinds (blob, rock, ...) are convex meshes of random size: MJX fixes mesh vertices when the
+# model is put on the device, so one batched model cannot give each env its own mesh size; a
+# mesh object has one size, so slot k holds the same object in every env of a batch.
 SIM_KINDS: tuple[str, ...] = ("box", "sphere", "capsule_lying", "capsule_standing", "L", "T", "U")
-MESH_KINDS_MSG = ("mesh-based kinds (prism, wedge, blob, rock, rock_cluster, extrusion, mug, bowl, pan, "
-                  "mesh:*) are not simulated: MJX fixes mesh vertices when the model goes to the device, "
-                  "so one batched model cannot vary them per env")
+MESH_PREFIX = "mesh:"
+MESH_KINDS_MSG = ("the random-size mesh kinds (prism, wedge, blob, rock, rock_cluster, extrusion, mug, bowl, "
+                  "pan) are not simulated: MJX fixes mesh vertices when the model goes to the device, so one "
+                  "batched model cannot vary them per env; objects of a folder run as 'mesh:<name>' kinds "
+                  "(sim.sweep --objects-dir)")
 TASKS: tuple[str, ...] = ("grasp", "clear")
 REST_Z = 1e-3  # object body frames (their bottoms) start this far above the table
 
@@ -75,6 +78,14 @@ class SimConfig:
     density: float = 500.0  # kg/m^3: 8-120 g objects
     workspace_half: float = 0.12  # object centres within +-w of the workspace centre
     max_contact_points: int = -1  # a cap below the real count made MJX grasps slip (issue 6)
+    # mesh objects ("mesh:<name>" kinds): a folder of object folders (URDF + convex-part OBJ, as
+    # YCB) or meshes, in metres; friction and mass (the URDF's, else friction's range and
+    # density) are scaled per env by a factor uniform in 1 +- mesh_variation
+    mesh_dir: str | None = None
+    mesh_variation: float = 0.2
+    # N a finger when the hand closes; 0: the position servo to closed, whose force shrinks with
+    # the opening left (2-7 N a finger on 1-4 cm objects: too weak for a 0.6 kg bottle)
+    grip_force: float = 0.0
     # tasks (paper §IV): "grasp" one attempt; "clear" repeats attempts until the table is
     # clear, max_failures consecutive failures or `attempts` attempts (VGN's clutter removal)
     task: str = "grasp"
@@ -83,10 +94,19 @@ class SimConfig:
     move_steps: int = 5  # control steps a hand takes to displace an object (--move, 0.2 s)
 
     def __post_init__(self) -> None:
-        bad = [k for k in self.kinds if k not in SIM_KINDS]
+        bad = [k for k in self.kinds if k not in SIM_KINDS and not k.startswith(MESH_PREFIX)]
         if not self.kinds or bad:
             raise ValueError(f"SimConfig.kinds: {bad or 'empty'} not simulated; choose from {SIM_KINDS} "
-                             f"({MESH_KINDS_MSG})")
+                             f"or 'mesh:<name>' ({MESH_KINDS_MSG})")
+        if any(k.startswith(MESH_PREFIX) for k in self.kinds):
+            if not self.mesh_dir:
+                raise ValueError("SimConfig.kinds 'mesh:<name>' needs SimConfig.mesh_dir (a folder of objects)")
+            from hrg_jax.world import shapes
+
+            names = shapes.library_names(self.scene_config())
+            missing = [k for k in self.kinds if k.startswith(MESH_PREFIX) and k[len(MESH_PREFIX):] not in names]
+            if missing:
+                raise ValueError(f"SimConfig.kinds {missing}: not in {self.mesh_dir} (objects: {', '.join(names)})")
         if self.task not in TASKS:
             raise ValueError(f"SimConfig.task: {self.task!r}; choose from {TASKS}")
         if self.attempts < 1 or self.max_failures < 1 or (self.task == "grasp" and self.attempts != 1):
@@ -107,7 +127,13 @@ class SimConfig:
             min_objects=self.num_objects, max_objects=self.num_objects, kinds=self.kinds,
             workspace_half=self.workspace_half, half_size=self.half_xy, half_height=self.half_z,
             radius=self.radius, capsule_half_length=self.capsule_half_length,
-            thickness=self.thickness, friction=self.friction, density=self.density)
+            thickness=self.thickness, friction=self.friction, density=self.density,
+            mesh_dir=self.mesh_dir, mesh_size=None, mesh_max_parts=64)
+
+    @property
+    def close_command(self) -> float:
+        """The finger command of the close, lift and hold phases."""
+        return robot.grip_close_command(self.grip_force)
 
     @property
     def control_dt(self) -> float:
@@ -160,12 +186,27 @@ class ObjectIndex:
         return getattr(self, RANDOMISED_FIELDS[field])
 
 
-def _part_geom(name: str, part: Any, friction: float, density: float) -> str:
-    """One object part as an MJCF geom of the simulator (collision bits, shared material)."""
+def _part_geom(name: str, part: Any, friction: float, density: float) -> tuple[str, str]:
+    """One object part as (MJCF asset, geom) of the simulator (collision bits, shared material);
+    a convex mesh part is a mesh asset of the same name."""
     c, a = robot.OBJECT_BITS
-    return (f'<geom name="{name}" type="{part.type}" size="{_fmt(part.size)}" pos="{_fmt(part.pos)}" '
-            f'quat="{_fmt(part.quat)}" density="{density:g}" condim="3" friction="{friction:.6g} 0.02 0.001" '
-            f'contype="{c}" conaffinity="{a}" material="object"/>')
+    common = (f'density="{density:.9g}" condim="3" friction="{friction:.6g} 0.02 0.001" contype="{c}" '
+              f'conaffinity="{a}" material="object"')
+    if part.type == "mesh":
+        return (f'<mesh name="{name}" vertex="{_fmt(np.ravel(part.vertices))}"/>',
+                f'<geom name="{name}" type="mesh" mesh="{name}" {common}/>')
+    return "", (f'<geom name="{name}" type="{part.type}" size="{_fmt(part.size)}" pos="{_fmt(part.pos)}" '
+                f'quat="{_fmt(part.quat)}" {common}/>')
+
+
+def _density(obj: Any, default: float) -> float:
+    """Density giving the object its mass (ObjectSpec.mass over its parts' hull volumes), else default."""
+    if obj.mass is None:
+        return default
+    from scipy.spatial import ConvexHull
+
+    vol = sum(ConvexHull(p.vertices).volume for p in obj.parts)  # MuJoCo's volume of a convex mesh
+    return float(obj.mass / vol)
 
 
 def _fmt(values: Any) -> str:
@@ -173,29 +214,34 @@ def _fmt(values: Any) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
-def objects_xml(cfg: SimConfig, objects: tuple | None = None) -> str:
-    """Free bodies obj0..objK-1; geoms obj{k}_g{j} are the parts of the scene world's objects.
+def objects_xml(cfg: SimConfig, objects: tuple | None = None) -> tuple[str, str]:
+    """(assets, bodies): free bodies obj0..objK-1 whose geoms obj{k}_g{j} are the parts of the
+    scene world's objects (mesh parts with their mesh assets).
 
     objects=None writes placeholders of each slot's kind (the template whose rows every env
-    overwrites); otherwise the given scenes.ObjectSpec per slot.
+    overwrites; a mesh object's parts are the same in every env); otherwise the given
+    scenes.ObjectSpec per slot.
     """
     sc = cfg.scene_config()
-    bodies = []
+    assets, bodies = [], []
     for k in range(cfg.num_objects):
         if objects is None:
             _, parts, _ = scenes.make_object(cfg.slot_kind(k), np.random.default_rng(k), sc)
-            friction, xy = 1.0, (0.3 * k, 0.5)
+            friction, xy, density = 1.0, (0.3 * k, 0.5), cfg.density
         else:
-            parts, friction, xy = objects[k].parts, objects[k].friction, objects[k].pos[:2]
-        geoms = "".join(_part_geom(f"obj{k}_g{j}", p, friction, cfg.density) for j, p in enumerate(parts))
+            o = objects[k]
+            parts, friction, xy, density = o.parts, o.friction, o.pos[:2], _density(o, cfg.density)
+        pieces = [_part_geom(f"obj{k}_g{j}", p, friction, density) for j, p in enumerate(parts)]
+        assets += [a for a, _ in pieces if a]
         bodies.append(f'<body name="obj{k}" pos="{_fmt(xy)} {REST_Z}"><freejoint name="obj{k}_joint"/>'
-                      f"{geoms}</body>")
-    return "".join(bodies)
+                      f'{"".join(g for _, g in pieces)}</body>')
+    return "".join(assets), "".join(bodies)
 
 
 def build_model(cfg: SimConfig, objects: tuple | None = None) -> mujoco.MjModel:
     """Compiled MuJoCo model of the Panda, the table and the objects (placeholders if None)."""
-    xml = robot.scene_xml("", objects_xml(cfg, objects), max_contact_points=cfg.max_contact_points)
+    xml = robot.scene_xml(*objects_xml(cfg, objects), max_contact_points=cfg.max_contact_points,
+                          grip_force=cfg.grip_force)
     return mujoco.MjModel.from_xml_string(xml)
 
 
@@ -277,16 +323,82 @@ def success(state: State, qadr: np.ndarray, cfg: SimConfig) -> jax.Array:
 
 def oracle_grasp(obj: Any, cfg: Any) -> np.ndarray:
     """(x, y, z, yaw, opening) in the object frame: of the generator's collision-free antipodal
-    grasps of this object alone, the widest jaw nearest its footprint centre; NaN if none."""
+    grasps of this object alone, the widest jaw nearest its footprint centre (a mesh object:
+    nearest its centre of mass); NaN if none.
+    A mesh object (the same parts in every env) is labelled once, unrotated, at the origin."""
+    if obj.kind.startswith(MESH_PREFIX):
+        key = (obj.kind, cfg)
+        if key not in _MESH_GRASPS:
+            _MESH_GRASPS[key] = oracle_grasp(dataclasses.replace(obj, kind="mesh", pos=(0.0, 0.0, obj.pos[2]),
+                                                                 yaw=0.0), cfg)
+        return _MESH_GRASPS[key].copy()
     g = grasps.grasp_candidates(scenes.Scene((obj,), cfg))
     if len(g) == 0:
         return np.full(5, np.nan)
     c, s = np.cos(obj.yaw), np.sin(obj.yaw)
     rel = g.center[:, :2] - np.asarray(obj.pos[:2])
     local = np.c_[c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]]
-    centre = np.mean([p.pos[:2] for p in obj.parts], axis=0)
-    best = int(np.lexsort((np.linalg.norm(local - centre, axis=1), -g.jaw))[0])
-    return np.array([*local[best], g.center[best, 2] - obj.pos[2], g.yaw[best] - obj.yaw, g.opening[best]])
+    z = g.center[:, 2] - obj.pos[2]
+    if obj.kind == "mesh":  # nearest the centre of mass (5 mm bins), in 3-D, then the widest jaw: a ball
+        # at its equator, a hammer at its balance point (a long lever twists out of the pads); jaws
+        # at least the pads' width first (the labeller checks the fingers' path over the jaw only)
+        dist = np.linalg.norm(np.c_[local, z] - _mass_centre(obj.parts), axis=1)
+        best = int(np.lexsort((dist, -g.jaw, np.floor(dist / 0.005), g.jaw < robot.PAD_WIDTH - 1e-9))[0])
+    else:
+        dist = np.linalg.norm(local - np.mean([p.pos[:2] for p in obj.parts], axis=0), axis=1)
+        best = int(np.lexsort((dist, -g.jaw))[0])
+    return np.array([*local[best], z[best], g.yaw[best] - obj.yaw, g.opening[best]])
+
+
+def _mass_centre(parts: tuple) -> np.ndarray:
+    """Centre of mass [3] of convex mesh parts of one density (volume-weighted hull centroids)."""
+    from scipy.spatial import ConvexHull
+
+    vols, cents = [], []
+    for p in parts:
+        h = ConvexHull(p.vertices)
+        tet = p.vertices[h.simplices]  # [F, 3, 3] faces; tetrahedra with the hull's mean point
+        c0 = p.vertices.mean(0)
+        vol = np.abs(np.einsum("ij,ij->i", tet[:, 0] - c0, np.cross(tet[:, 1] - c0, tet[:, 2] - c0))) / 6
+        vols.append(vol.sum())
+        cents.append((vol[:, None] * (tet.sum(1) + c0) / 4).sum(0) / vol.sum())
+    return np.average(cents, axis=0, weights=vols)
+
+
+def holdability(kind: str, cfg: SimConfig) -> dict[str, Any]:
+    """Whether the Franka hand can hold an object of `kind` in its rest pose, and the measured
+    reason if not: the oracle's grasp (the labeller's collision-free antipodal grasps), the
+    object's narrowest horizontal width (a top-down grasp closes horizontally) and its narrowest
+    width in any direction (over its hull's face normals: the narrowest any rest pose offers)."""
+    from scipy.spatial import ConvexHull
+
+    sc = cfg.scene_config()
+    _, parts, height = scenes.make_object(kind, np.random.default_rng(0), sc)
+    v = np.concatenate([p.vertices if p.type == "mesh" else np.asarray([p.pos]) for p in parts])
+    yaw = np.linspace(0, np.pi, 181)
+    narrow_h = float(np.min(np.ptp(v[:, :2] @ np.stack([np.cos(yaw), np.sin(yaw)]), axis=0)))
+    normals = ConvexHull(v).equations[:, :3]
+    narrow = float(np.min(np.ptp(v @ normals.T, axis=0)))
+    obj = scenes.ObjectSpec(kind, (), (0.0, 0.0, 0.0), 0.0, (1, 1, 1, 1), 1.0, parts, height, 0.0)
+    ok = bool(np.all(np.isfinite(oracle_grasp(obj, sc))))
+    usable = sc.gripper_max_opening - sc.opening_margin
+    if ok:
+        reason = ""
+    elif narrow > usable:
+        reason = (f"wider than the hand's {100 * usable:.1f} cm usable opening in every direction (narrowest "
+                  f"width {100 * narrow:.1f} cm): no pose can be held")
+    elif narrow_h > usable:
+        reason = (f"in its rest pose wider than the {100 * usable:.1f} cm usable opening in every horizontal "
+                  f"direction (narrowest {100 * narrow_h:.1f} cm); another face down would give "
+                  f"{100 * narrow:.1f} cm, but objects rest only as their file stands")
+    else:
+        reason = (f"no collision-free antipodal grasp from the labeller (narrowest horizontal width "
+                  f"{100 * narrow_h:.1f} cm, height {100 * height:.1f} cm)")
+    return {"holdable": ok, "reason": reason, "narrowest_horizontal_m": narrow_h, "narrowest_m": narrow,
+            "height_m": float(height)}
+
+
+_MESH_GRASPS: dict[tuple, np.ndarray] = {}  # oracle grasps of mesh objects, per (kind, scene config)
 
 
 def env_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0) -> list[tuple]:
@@ -307,13 +419,31 @@ def env_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0) -> list
                     break
                 objs.append(placed)
             if len(objs) == cfg.num_objects:
-                out.append(tuple(objs))
+                out.append(tuple(_mesh_physics(o, cfg, rng) for o in objs))
                 break
         else:
             raise ValueError(f"could not place {cfg.num_objects} objects of kinds {cfg.kinds} in a "
                              f"{2 * cfg.workspace_half:.2f} m workspace (env {i}, seed {seed}); "
                              "use fewer objects or a larger workspace_half")
     return out
+
+
+def _mesh_physics(obj: Any, cfg: SimConfig, rng: np.random.Generator) -> Any:
+    """A mesh object with its asset's friction and mass (URDF; else the drawn friction and
+    density), each scaled by a factor uniform in 1 +- cfg.mesh_variation; other kinds unchanged."""
+    if not obj.kind.startswith(MESH_PREFIX):
+        return obj
+    from scipy.spatial import ConvexHull
+
+    from hrg_jax.world import shapes
+
+    sc = cfg.scene_config()
+    asset = shapes._library(str(sc.mesh_dir), sc.mesh_max_parts)[obj.kind[len(MESH_PREFIX):]]
+    f_mul, m_mul = rng.uniform(1 - cfg.mesh_variation, 1 + cfg.mesh_variation, 2)
+    friction = obj.friction if asset.friction is None else asset.friction
+    mass = asset.mass if asset.mass is not None else cfg.density * sum(ConvexHull(p.vertices).volume
+                                                                       for p in obj.parts)
+    return dataclasses.replace(obj, friction=float(friction * f_mul), mass=float(mass * m_mul))
 
 
 def _place(rng: np.random.Generator, sc: Any, others: list, tries: int = 60) -> Any:

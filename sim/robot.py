@@ -27,6 +27,7 @@ JOINT_LIMITS = np.array(
 )
 READY_Q = np.array([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4])
 FINGER_MAX = 0.04  # each finger 0..0.04 m, 0.08 m opening (docs/FACTS.md §8)
+PAD_WIDTH = 0.02  # m: each finger pad's extent along the jaw
 GRASP_FORCE = 70.0  # N, continuous grasp force (docs/FACTS.md §8)
 BASE_POS = (-0.5, 0.0, 0.0)  # arm base on the table, workspace centred at (0, 0)
 
@@ -104,7 +105,7 @@ def _hand_xml() -> str:
             f'contype="0" conaffinity="0" group="{ROBOT_GROUP}" material="robot"/>'
             # pad: inner face at |y| = finger opening, spans hand z 0.083..0.109 (TCP at 0.103)
             f'<geom name="{name}_pad" type="box" pos="0 {sign * 0.006} 0.0376" '
-            f'size="0.01 0.006 0.013" {col} material="pad"/>'
+            f'size="{PAD_WIDTH / 2:g} 0.006 0.013" {col} material="pad"/>'
             "</body>"
         )
     return (
@@ -141,7 +142,19 @@ def arm_xml() -> str:
     return xml
 
 
-def actuator_xml() -> str:
+GRIP_KP = 400.0  # N/m on the fingers' mean tendon
+GRIP_KV_FORCE = 40.0  # N s/m with a grip force: 60 and 100 let MJX's pads pass through a 0.4 kg can (explicit damping)
+
+
+def grip_close_command(grip_force: float) -> float:
+    """The finger command that closes the hand: 0 (the position servo: a force of GRIP_KP times
+    the opening left, 2-7 N a finger on 1-4 cm objects) or, with grip_force > 0 N, a target
+    beyond closed that presses each pad with about grip_force (the Franka hand grasps with up
+    to 70 N)."""
+    return -2.0 * grip_force / GRIP_KP if grip_force > 0 else 0.0
+
+
+def actuator_xml(grip_force: float = 0.0) -> str:
     """Joint position actuators and the force-limited gripper on the fingers' mean tendon."""
     acts = "".join(
         f'<position name="act{i + 1}" joint="joint{i + 1}" kp="{KP[i]}" kv="{KV[i]}" '
@@ -149,8 +162,10 @@ def actuator_xml() -> str:
         for i in range(7)
     )
     # tendon = mean finger position; force f on it gives f/2 per finger: cap at GRASP_FORCE each
+    kv = GRIP_KV_FORCE if grip_force > 0 else 20.0
     acts += (
-        f'<position name="gripper" tendon="split" kp="400" kv="20" ctrlrange="0 {FINGER_MAX}" '
+        f'<position name="gripper" tendon="split" kp="{GRIP_KP:g}" kv="{kv:g}" '
+        f'ctrlrange="{grip_close_command(grip_force):.9g} {FINGER_MAX}" '
         f'forcerange="{-2 * GRASP_FORCE} {2 * GRASP_FORCE}"/>'
     )
     return (
@@ -161,7 +176,8 @@ def actuator_xml() -> str:
     )
 
 
-def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_points: int = -1) -> str:
+def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_points: int = -1,
+              grip_force: float = 0.0) -> str:
     """Full MJCF: Panda, table plane at z = 0, objects, MJX settings from docs/FACTS.md §8."""
     tc, ta = TABLE_BITS
     numeric = (
@@ -194,7 +210,7 @@ def scene_xml(object_assets: str = "", object_bodies: str = "", *, max_contact_p
 {arm_xml()}
 {object_bodies}
 </worldbody>
-{actuator_xml()}
+{actuator_xml(grip_force)}
 </mujoco>"""
 
 

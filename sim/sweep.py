@@ -43,7 +43,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--objects", type=int, default=1)
     ap.add_argument("--kinds", default="box",
                     help="object kind of each slot, comma-separated and cycled over the slots "
-                         "(box, sphere, capsule_lying, capsule_standing, L, T)")
+                         "(box, sphere, capsule_lying, capsule_standing, L, T, U)")
+    ap.add_argument("--objects-dir",
+                    help="a folder of mesh objects (object folders with a URDF, as YCB, or OBJ/STL/PLY files, "
+                         "in metres) instead of --kinds: the object list is swept over the slots, one group "
+                         "of --objects objects per compiled batch, --num-envs envs per group")
+    ap.add_argument("--grip-force", type=float, default=None,
+                    help="N a finger when the hand closes (the Franka hand: up to 70); 0: the position servo to "
+                         "closed, 2-7 N a finger, with which the primitive-kind tables were measured (default: "
+                         "20 with --objects-dir, else 0)")
+    ap.add_argument("--workspace-half", type=float, default=0.12,
+                    help="object centres within +-W m of the workspace centre (5 YCB objects need 0.16)")
+    ap.add_argument("--object-names", default="",
+                    help="with --objects-dir: a comma list of the folder's objects to use (default: all)")
     ap.add_argument("--start-height", type=float, default=0.45, help="z_max of the TCP (m)")
     ap.add_argument("--mode", choices=("closed", "open", "oracle", "oracle-open"), default="closed",
                     help="closed/open: the network re-predicts at each viewpoint / once at z_max; oracle / "
@@ -69,6 +81,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="MJX: envs per compiled batch; larger sweeps run chunk after chunk")
     ap.add_argument("--no-program-cache", action="store_true",
                     help="always trace the rollout (default: reuse the exported program of an earlier run)")
+    ap.add_argument("--against", help="an earlier sweep's DIR (e.g. the other --physics) with the same envs: "
+                                      "report env-by-env agreement of the outcomes, overall and per object")
     ap.add_argument("--out", default="results/sweep")
     return ap.parse_args(argv)
 
@@ -83,12 +97,127 @@ def program_cache_dir() -> Path:
     return Path(os.environ.get("HRG_SIM_PROGRAMS", Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).parent / "sim_programs"))
 
 
+def object_groups(names: tuple[str, ...], slots: int) -> list[tuple[str, ...]]:
+    """The object list swept over the slots: group g holds names[(g * slots + k) % N] in slot k,
+    ceil(N / slots) groups, so every object is in at least one group."""
+    n = len(names)
+    return [tuple(names[(g * slots + k) % n] for k in range(slots)) for g in range(-(-n // slots))]
+
+
+def grip_force(args: argparse.Namespace) -> float:
+    """--grip-force, or its default: 20 N a finger for mesh objects (a 0.6-0.9 kg bottle or drill
+    slips from the servo's 4 N), the position servo (0) for the primitive kinds."""
+    if args.grip_force is not None:
+        if args.grip_force < 0:
+            raise SystemExit(f"--grip-force {args.grip_force}: must be >= 0 N")
+        return float(args.grip_force)
+    return 20.0 if args.objects_dir else 0.0
+
+
+def sweep_configs(args: argparse.Namespace) -> list[Any]:
+    """The SimConfig of each compiled group: one from --kinds, or one per object group of --objects-dir."""
+    from sim import env as E
+
+    clear = args.task == "clear"
+    attempts = (args.max_attempts or args.objects + 2) if clear else 1
+    common = dict(num_objects=args.objects, start_height=args.start_height, task=args.task, attempts=attempts,
+                  max_failures=args.max_failures, grip_force=grip_force(args), workspace_half=args.workspace_half)
+    try:
+        if not args.objects_dir:
+            return [E.SimConfig(kinds=parse_kinds(args.kinds), **common)]
+        from hrg_jax.world import shapes
+        from hrg_jax.world.config import SceneConfig
+
+        names = shapes.library_names(SceneConfig(mesh_dir=args.objects_dir, mesh_max_parts=64))
+        if args.object_names:
+            want = parse_kinds(args.object_names)
+            bad = [w for w in want if w not in names]
+            if bad:
+                raise ValueError(f"--object-names {bad}: not in {args.objects_dir} ({', '.join(names)})")
+            names = want
+        return [E.SimConfig(kinds=tuple(E.MESH_PREFIX + n for n in g), mesh_dir=args.objects_dir, **common)
+                for g in object_groups(tuple(names), args.objects)]
+    except ValueError as e:
+        raise SystemExit(f"--kinds {args.kinds!r} --objects-dir {args.objects_dir} --task {args.task} "
+                         f"--max-attempts {args.max_attempts} --max-failures {args.max_failures}: {e}") from None
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one sweep; returns the summary (and writes summary.json, outcomes.csv)."""
     setup_cpu_jax(args.devices)
     from hrg_jax import distributed  # jax is imported after the XLA flags are set
 
     distributed.initialize()  # no-op unless started as several processes
+    import jax
+    import numpy as np
+
+    from sim import env as E
+
+    clear = args.task == "clear"
+    if args.move < 0 or args.drift < 0:
+        raise SystemExit(f"--move {args.move} and --drift {args.drift} must be >= 0 (m, m/s)")
+    configs = sweep_configs(args)
+    outs, timings, spec = [], [], {}
+    for g, cfg in enumerate(configs):  # env ids continue over the groups: env i's scene is (seed, i)
+        if len(configs) > 1:
+            print(f"group {g + 1}/{len(configs)}: {', '.join(cfg.kinds)}", flush=True)
+        out, timing, spec = simulate(args, cfg, g * args.num_envs)
+        outs.append(out)
+        timings.append(timing)
+    out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    run_s = sum(t["run_s"] for t in timings)
+    compile_s = sum(t["compile_s"] for t in timings)
+    trace_s = sum(t["trace_s"] for t in timings)
+    export_cache = ",".join(sorted({t["export_cache"] for t in timings}))
+    cfg = configs[0]
+    objects = [[k[len(E.MESH_PREFIX):] if k.startswith(E.MESH_PREFIX) else k
+                for k in (c.slot_kind(j) for j in range(c.num_objects))] for c in configs]
+    env_objects = [objects[i // args.num_envs] for i in range(len(configs) * args.num_envs)]
+    n = len(env_objects)
+    nproc = jax.process_count()
+    wins = int(out["success"].sum())
+    lo, hi = wilson_interval(wins, n)
+    summary = {
+        "num_envs": n, "task": args.task, "success_rate": wins / n, "ci95": [lo, hi], "successes": wins,
+        "failed_nan": int(out["failed"].sum()), "grasps_per_s": n / run_s, "run_s": run_s,
+        "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
+        "physics_steps_per_s": n * cfg.attempts * cfg.episode_steps * cfg.substeps / run_s,
+        "move": args.move, "drift": args.drift,
+        "mode": args.mode, "viewpoint": args.viewpoint, "physics": args.physics, "seed": args.seed,
+        "objects": args.objects, "kinds": list(cfg.kinds), "grip_force_n": cfg.grip_force,
+        "workspace_half": cfg.workspace_half, "start_height": args.start_height, "resolution": args.resolution,
+        "episode_physics_steps": cfg.episode_steps * cfg.substeps,
+        "devices": jax.device_count() if args.physics == "mjx" else 1, "processes": nproc, "chunk": timings[0]["chunk"],
+        "checkpoint": args.checkpoint, "model": spec,
+    }
+    if args.objects_dir:
+        summary |= {"objects_dir": args.objects_dir, "groups": objects, "envs_per_group": args.num_envs}
+        summary |= object_summary(out, env_objects, args)
+    if clear:
+        summary |= clear_summary(out, args.objects, run_s)
+    if args.against:  # this sweep's rows, as outcomes.csv will hold them, against the other's
+        from sim import agree
+
+        mine = [{"objects": "+".join(env_objects[i]), **({"cleared": str(int(out["success"][i])),
+                 "removed": str(int(out["removed"][i]))} if clear else {"success": str(int(out["success"][i]))})}
+                for i in range(len(env_objects))]
+        summary |= {"against": args.against,
+                    **agree.agreement(mine, agree.read_outcomes(Path(args.against)), f"--against {args.against}")}
+    if jax.process_index() == 0:  # one summary for the whole sweep
+        (write_clear if clear else write)(Path(args.out), summary, out, env_objects)
+    if args.render > 0 and jax.process_index() == 0:
+        from sim import render
+
+        perception, net, intr, mj = timings[0]["render"]
+        params = E.params_from_scenes(args.seed, args.render, cfg, move=args.move, drift=args.drift)
+        q0 = timings[0]["q0"]
+        summary["render"] = str(render.render_rollouts(cfg, mj, params, q0, perception, net, intr,
+                                                       args.render, Path(args.out), args.mode in ("open", "oracle-open")))
+    return summary
+
+
+def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[str, Any], dict[str, Any], dict]:
+    """Envs env_start..env_start+num_envs-1 of one compiled group (cfg): (outcomes, timings, model spec)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -99,17 +228,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from sim import env as E
     from sim import rollout as R
 
-    clear = args.task == "clear"
-    attempts = (args.max_attempts or args.objects + 2) if clear else 1
-    try:
-        cfg = E.SimConfig(num_objects=args.objects, start_height=args.start_height,
-                          kinds=parse_kinds(args.kinds), task=args.task, attempts=attempts,
-                          max_failures=args.max_failures)
-    except ValueError as e:
-        raise SystemExit(f"--kinds {args.kinds!r} --task {args.task} --max-attempts {args.max_attempts} "
-                         f"--max-failures {args.max_failures}: {e}") from None
-    if args.move < 0 or args.drift < 0:
-        raise SystemExit(f"--move {args.move} and --drift {args.drift} must be >= 0 (m, m/s)")
     motion = {"move": args.move, "drift": args.drift}
     if args.physics == "mjx" and any(k.startswith("capsule") for k in cfg.kinds):
         print("warning: MJX's capsule-box collider lets capsules slip out of the pads that native "
@@ -154,7 +272,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
         def chunk_args(start: int) -> tuple:
             lo, hi = R.local_rows(chunk)  # this process's rows of the chunk
-            sub = E.params_from_scenes(args.seed, hi - lo, cfg, start=start + lo, **motion)
+            sub = E.params_from_scenes(args.seed, hi - lo, cfg, start=env_start + start + lo, **motion)
             mb, in_axes = E.batch_model(m, sub, idx)
             mb, sub = R.shard_envs(mb, in_axes, sub, chunk)
             return (mb, sub, q0_dev, net), in_axes
@@ -177,7 +295,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
         t0 = time.perf_counter()  # the native path's jits compile on its first control step
         share = n_pad // nproc  # this process's block of envs, C threads per process
-        params = E.params_from_scenes(args.seed, share, cfg, start=rank * share, **motion)
+        params = E.params_from_scenes(args.seed, share, cfg, start=env_start + rank * share, **motion)
         out = native.run_native(cfg, mj, params, q0, perception, net, intr=intr, open_loop=open_loop)
         if nproc > 1:
             from jax.experimental import multihost_utils
@@ -186,32 +304,41 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         run_s, compile_s = time.perf_counter() - t0, float("nan")
         trace_s, export_cache = float("nan"), "n/a"
     out = {k: np.asarray(v)[: args.num_envs] for k, v in out.items()}
-    n = args.num_envs
-    wins = int(out["success"].sum())
-    lo, hi = wilson_interval(wins, n)
-    summary = {
-        "num_envs": n, "task": args.task, "success_rate": wins / n, "ci95": [lo, hi], "successes": wins,
-        "failed_nan": int(out["failed"].sum()), "grasps_per_s": n / run_s, "run_s": run_s,
-        "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
-        "physics_steps_per_s": n * cfg.attempts * cfg.episode_steps * cfg.substeps / run_s,
-        "move": args.move, "drift": args.drift,
-        "mode": args.mode, "viewpoint": args.viewpoint, "physics": args.physics, "seed": args.seed,
-        "objects": args.objects, "kinds": list(cfg.kinds), "start_height": args.start_height, "resolution": args.resolution,
-        "episode_physics_steps": cfg.episode_steps * cfg.substeps,
-        "devices": jax.device_count() if args.physics == "mjx" else 1, "processes": nproc, "chunk": chunk,
-        "checkpoint": args.checkpoint, "model": spec,
-    }
-    if clear:
-        summary |= clear_summary(out, args.objects, run_s)
-    if rank == 0:  # one summary for the whole sweep
-        (write_clear if clear else write)(Path(args.out), summary, out)
-    if args.render > 0 and rank == 0:
-        from sim import render
+    timing = {"run_s": run_s, "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
+              "chunk": chunk, "render": (perception, net, intr, mj), "q0": q0}
+    return out, timing, spec
 
-        params = E.params_from_scenes(args.seed, args.render, cfg, **motion)
-        summary["render"] = str(render.render_rollouts(cfg, mj, params, q0, perception, net, intr,
-                                                       args.render, Path(args.out), open_loop))
-    return summary
+
+def object_summary(out: dict[str, Any], env_objects: list[list[str]], args: argparse.Namespace) -> dict[str, Any]:
+    """Per object of an --objects-dir sweep: envs, successes (grasp task: the env's first slot's
+    object, which the oracle grasps first; clear: objects removed of those placed), the rate and
+    its Wilson interval, whether the labeller found any grasp (an oracle grasp exists)."""
+    rows: dict[str, dict[str, Any]] = {}
+    for i, objs in enumerate(env_objects):
+        if args.task == "clear":
+            removed = {int(r) for a, s, r in zip(out["log_active"][i], out["log_success"][i], out["log_removed"][i])
+                       if a and s}
+            for k, name in enumerate(objs):
+                r = rows.setdefault(name, {"placed": 0, "successes": 0})
+                r["placed"] += 1
+                r["successes"] += int(k in removed)
+        else:
+            r = rows.setdefault(objs[0], {"placed": 0, "successes": 0})
+            r["placed"] += 1
+            r["successes"] += int(out["success"][i])
+    from sim import env as E
+
+    cfg = sweep_configs(args)[0]
+    for name, r in rows.items():
+        r["rate"] = r["successes"] / r["placed"]
+        r["ci95"] = list(wilson_interval(r["successes"], r["placed"]))
+        r |= E.holdability(E.MESH_PREFIX + name, cfg)
+    holdable = [r for r in rows.values() if r["holdable"]]
+    wins, placed = sum(r["successes"] for r in holdable), sum(r["placed"] for r in holdable)
+    return {"per_object": dict(sorted(rows.items())),
+            "unholdable": {k: r["reason"] for k, r in sorted(rows.items()) if not r["holdable"]},
+            "holdable_success_rate": wins / placed if placed else None,
+            "holdable_ci95": list(wilson_interval(wins, placed)), "holdable_envs": placed}
 
 
 def clear_summary(out: dict[str, Any], objects: int, run_s: float) -> dict[str, Any]:
@@ -236,34 +363,34 @@ def clear_summary(out: dict[str, Any], objects: int, run_s: float) -> dict[str, 
     }
 
 
-def write_clear(out_dir: Path, summary: dict[str, Any], out: dict[str, Any]) -> None:
+def write_clear(out_dir: Path, summary: dict[str, Any], out: dict[str, Any], env_objects: list[list[str]]) -> None:
     """DIR/summary.json and DIR/outcomes.csv of a clearing sweep (one row per env, with its attempt
     log: S<k> a success that removed object k, F a failure)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     with open(out_dir / "outcomes.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["env", "cleared", "failed_nan", "attempts", "successes", "removed", "placed", "sim_time_s",
-                    "attempt_log"])
+        w.writerow(["env", "objects", "cleared", "failed_nan", "attempts", "successes", "removed", "placed",
+                    "sim_time_s", "attempt_log"])
         for i in range(summary["num_envs"]):
             log = [f"S{int(r)}" if s else "F" for a, s, r in
                    zip(out["log_active"][i], out["log_success"][i], out["log_removed"][i]) if a]
-            w.writerow([i, int(out["success"][i]), int(out["failed"][i]), int(out["attempts"][i]),
+            w.writerow([i, "+".join(env_objects[i]), int(out["success"][i]), int(out["failed"][i]), int(out["attempts"][i]),
                         int(out["successes"][i]), int(out["removed"][i]), summary["objects"],
                         f"{out['sim_time'][i]:.2f}", " ".join(log)])
 
 
-def write(out_dir: Path, summary: dict[str, Any], out: dict[str, Any]) -> None:
+def write(out_dir: Path, summary: dict[str, Any], out: dict[str, Any], env_objects: list[list[str]]) -> None:
     """DIR/summary.json and DIR/outcomes.csv (one row per env)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     with open(out_dir / "outcomes.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["env", "success", "failed_nan", "lift_dz", "opening", "grasp_x", "grasp_y",
+        w.writerow(["env", "objects", "success", "failed_nan", "lift_dz", "opening", "grasp_x", "grasp_y",
                     "grasp_z", "grasp_psi", "grasp_opening", "grasp_quality", "grasp_valid"])
         for i in range(summary["num_envs"]):
             x, y, z = (float(v) for v in out["grasp_xyz"][i])
-            w.writerow([i, int(out["success"][i]), int(out["failed"][i]), f"{out['lift_dz'][i]:.5f}",
+            w.writerow([i, "+".join(env_objects[i]), int(out["success"][i]), int(out["failed"][i]), f"{out['lift_dz'][i]:.5f}",
                         f"{out['opening'][i]:.5f}", f"{x:.5f}", f"{y:.5f}", f"{z:.5f}",
                         f"{out['grasp_psi'][i]:.4f}", f"{out['grasp_opening'][i]:.5f}",
                         f"{out['grasp_quality'][i]:.4f}", int(out["grasp_valid"][i])])
@@ -278,6 +405,15 @@ def main(argv: list[str] | None = None) -> None:
               f"{s['attempts']} attempts), declutter {s['declutter_rate']:.3f} ({d[0]:.3f}-{d[1]:.3f}), "
               f"{s['tables_cleared']}/{s['num_envs']} tables cleared, {s['mean_attempts']:.2f} attempts/env, "
               f"simulated time to clear {s['time_to_clear_s']} s, run {s['run_s']:.1f} s")
+    if "per_object" in s:
+        for name, r in s["per_object"].items():
+            print(f"  {name}: {r['successes']}/{r['placed']}" + (f" (not holdable: {r['reason']})" if r["reason"] else ""))
+        if s["holdable_success_rate"] is not None:
+            lo, hi = s["holdable_ci95"]
+            print(f"holdable objects: success {s['holdable_success_rate']:.3f} (95% CI {lo:.3f}-{hi:.3f}, "
+                  f"n={s['holdable_envs']})")
+    if "agreement" in s:
+        print(f"same outcome as {s['against']}: {100 * s['agreement']:.1f}% of {s['agreement_envs']} envs")
     print(f"{s['mode']}/{s['physics']}: success {s['success_rate']:.3f} "
           f"(95% CI {s['ci95'][0]:.3f}-{s['ci95'][1]:.3f}, n={s['num_envs']}), "
           f"{s['grasps_per_s']:.2f} grasps/s, compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s")
