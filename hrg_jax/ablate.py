@@ -289,6 +289,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--real", action="append", default=[], metavar="NAME=DIR",
                     help="also evaluate every run on a real dataset folder (NAME cornell or jacquard), "
                          "e.g. --real cornell=../shared/data/cornell_samples")
+    ap.add_argument("--synthetic-meshes", metavar="DIR",
+                    help="add an arm whose built-in data also draws the objects of DIR (mesh files or object "
+                         "folders such as YCB's) at their own size, e.g. --synthetic-meshes ../shared/data/ycb")
+    ap.add_argument("--arms", nargs="+", default=None, metavar="LABEL",
+                    help="run only the arms whose label is one of these (after --synthetic-meshes adds its arm)")
     ap.add_argument("--reuse", action="append", default=[], metavar="OUT",
                     help="another grid's --out folder: its finished runs with the same config are not trained again")
     ap.add_argument("--quiet", action="store_true")
@@ -318,6 +323,17 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
             spec.base[name] = getattr(args, name)
             if spec.pretrain is not None and name not in ("dataset", "data_dir"):
                 spec.pretrain[name] = getattr(args, name)  # the same budget for the pretraining run
+    if args.synthetic_meshes:  # the grid's first arm with the meshes added: one change against it
+        first = spec.arms[0]
+        spec.arms.append(Arm(f"{first.label} + meshes of {Path(args.synthetic_meshes).name}", first.model,
+                             dict(first.overrides), config={**first.config, "synthetic_meshes": args.synthetic_meshes,
+                                                            "synthetic_mesh_scale": "file"}))
+    if args.arms:
+        labels = [a.label for a in spec.arms]
+        bad = [a for a in args.arms if a not in labels]
+        if bad:
+            raise SystemExit(f"--arms {bad}: not arms of this grid ({'; '.join(labels)})")
+        spec.arms = [a for a in spec.arms if a.label in args.arms]
     spec.reuse = [str(d) for d in args.reuse]
     for item in args.real:
         name, sep, folder = item.partition("=")

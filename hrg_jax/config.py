@@ -139,7 +139,10 @@ class TrainConfig:
     # Object kinds: all (primitives + irregular) | primitives | irregular | meshes (only those of
     # --synthetic-meshes) | a comma list of kinds (hrg_jax.world.config.KINDS, "mesh", "mesh:NAME").
     synthetic_kinds: str = "all"
-    synthetic_meshes: str | None = None  # a folder of OBJ/STL/PLY meshes (e.g. YCB, EGAD) to add
+    synthetic_meshes: str | None = None  # a folder of OBJ/STL/PLY meshes or object folders (e.g. YCB, EGAD) to add
+    # fit: each mesh object's longest side drawn in 4-10 cm; file: the file's own size, in metres
+    # (object folders such as YCB's: a 33 cm hammer, a 4 cm strawberry)
+    synthetic_mesh_scale: str = "fit"
     num_workers: int = 2
     max_grasps: int = 64
     top_n: int = 5
@@ -163,7 +166,7 @@ class TrainConfig:
                    "augment": ("quarter_zoom", "affine"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
                    "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine"),
-                   "synthetic_depth": ("noisy", "perfect")}
+                   "synthetic_depth": ("noisy", "perfect"), "synthetic_mesh_scale": ("fit", "file")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')}: {getattr(self, name)!r} is not one of {allowed}")

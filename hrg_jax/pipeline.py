@@ -32,6 +32,8 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path, generate: bool = True) -> Pat
                                     scale=(1e-3 * cfg.synthetic_scale_min_mm, 1e-3 * cfg.synthetic_scale_max_mm)
                                     if cfg.synthetic_scale_min_mm > 0 else None)
     sc = SceneConfig(max_objects=cfg.synthetic_objects, kinds=kinds, mesh_dir=cfg.synthetic_meshes)
+    if cfg.synthetic_mesh_scale == "file":  # the meshes' own size (metres), not drawn
+        sc = dataclasses.replace(sc, mesh_size=None)
     if cfg.synthetic_min_size_mm > 0:  # thinner and flatter objects: lower bounds only, the upper ones kept
         size = 1e-3 * cfg.synthetic_min_size_mm
         sc = dataclasses.replace(sc, half_height=(size / 2, sc.half_height[1]), radius=(size / 2, sc.radius[1]),

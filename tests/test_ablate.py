@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -84,6 +85,17 @@ def test_realism_preset_varies_only_the_data() -> None:
     assert len(budgets) == 1  # one cache root: each data arm gets its own set, keyed by its settings
     args = ablate.build_parser().parse_args(["--preset", "realism", "--out", "o", "--real", "cornell=c"])
     assert ablate.spec_from_args(args).real == {"cornell": ("cornell", "c")}
+    # --synthetic-meshes adds one arm: the first arm's data plus the folder's objects at their own size
+    args = ablate.build_parser().parse_args(["--preset", "realism", "--out", "o", "--synthetic-meshes", "objs/ycb",
+                                             "--arms", "everything", "everything + meshes of ycb"])
+    two = ablate.run_configs(ablate.spec_from_args(args), Path("out"))
+    cfgs = {a.label: c for a, c in two}
+    assert len(two) == 2 * len(spec.seeds) and set(cfgs) == {"everything", "everything + meshes of ycb"}
+    plain, meshes = cfgs["everything"], cfgs["everything + meshes of ycb"]
+    assert (meshes.synthetic_meshes, meshes.synthetic_mesh_scale) == ("objs/ycb", "file")
+    assert dataclasses.replace(meshes, synthetic_meshes=None, synthetic_mesh_scale="fit", workdir=plain.workdir) == plain
+    with pytest.raises(SystemExit, match="not arms of this grid"):
+        ablate.spec_from_args(ablate.build_parser().parse_args(["--preset", "realism", "--out", "o", "--arms", "nope"]))
 
 
 def _with_data(spec: ablate.GridSpec) -> ablate.GridSpec:
