@@ -143,14 +143,15 @@ def arm_xml() -> str:
 
 
 GRIP_KP = 400.0  # N/m on the fingers' mean tendon
-GRIP_KV_FORCE = 40.0  # N s/m with a grip force: 60 and 100 let MJX's pads pass through a 0.4 kg can (explicit damping)
+GRIP_KV_FORCE = 40.0  # N s/m with a grip force: at 60 and 100 MJX's pads passed through a 0.4 kg can (docs/SIM_TASKS.md)
 
 
 def grip_close_command(grip_force: float) -> float:
     """The finger command that closes the hand: 0 (the position servo: a force of GRIP_KP times
     the opening left, 2-7 N a finger on 1-4 cm objects) or, with grip_force > 0 N, a target
-    beyond closed that presses each pad with about grip_force (the Franka hand grasps with up
-    to 70 N)."""
+    2 grip_force / GRIP_KP beyond closed: each pad then presses with grip_force plus GRIP_KP / 2
+    times its finger's opening (27 N a finger on a 7 cm can at 20 N; the Franka hand grasps
+    with up to 70 N)."""
     return -2.0 * grip_force / GRIP_KP if grip_force > 0 else 0.0
 
 
