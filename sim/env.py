@@ -438,7 +438,7 @@ def _mesh_physics(obj: Any, cfg: SimConfig, rng: np.random.Generator) -> Any:
     from hrg_jax.world import shapes
 
     sc = cfg.scene_config()
-    asset = shapes._library(str(sc.mesh_dir), sc.mesh_max_parts)[obj.kind[len(MESH_PREFIX):]]
+    asset = shapes.mesh_asset(sc, obj.kind[len(MESH_PREFIX):])
     f_mul, m_mul = rng.uniform(1 - cfg.mesh_variation, 1 + cfg.mesh_variation, 2)
     friction = obj.friction if asset.friction is None else asset.friction
     mass = asset.mass if asset.mass is not None else cfg.density * sum(ConvexHull(p.vertices).volume

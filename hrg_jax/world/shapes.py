@@ -427,6 +427,14 @@ def library_names(c: SceneConfig) -> tuple[str, ...]:
     return tuple(sorted(_library(str(c.mesh_dir), c.mesh_max_parts)))
 
 
+def mesh_asset(c: SceneConfig, name: str) -> MeshAsset:
+    """The mesh `name` of c.mesh_dir's library (its parts, size, mass and friction)."""
+    lib = _library(str(c.mesh_dir), c.mesh_max_parts) if c.mesh_dir else {}
+    if name not in lib:
+        raise ValueError(f"no mesh {name!r} in SceneConfig.mesh_dir={c.mesh_dir!r}")
+    return lib[name]
+
+
 def make_irregular(kind: str, rng: np.random.Generator, c: SceneConfig) -> tuple:
     """Random (size, parts, height) of an irregular kind or of 'mesh:<name>' (size = (scale,))."""
     if kind in BUILDERS:
