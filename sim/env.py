@@ -13,6 +13,7 @@ from flax import struct
 from mujoco import mjx
 
 from hrg_jax.world import grasps, scenes
+from hrg_jax.world.geometry import hull_mass
 from hrg_jax.world.config import SceneConfig
 from sim import controller, robot, tasks
 
@@ -201,12 +202,7 @@ def _part_geom(name: str, part: Any, friction: float, density: float) -> tuple[s
 
 def _density(obj: Any, default: float) -> float:
     """Density giving the object its mass (ObjectSpec.mass over its parts' hull volumes), else default."""
-    if obj.mass is None:
-        return default
-    from scipy.spatial import ConvexHull
-
-    vol = sum(ConvexHull(p.vertices).volume for p in obj.parts)  # MuJoCo's volume of a convex mesh
-    return float(obj.mass / vol)
+    return default if obj.mass is None else float(obj.mass / sum(hull_mass(p.vertices)[0] for p in obj.parts))
 
 
 def _fmt(values: Any) -> str:
@@ -326,12 +322,16 @@ def oracle_grasp(obj: Any, cfg: Any) -> np.ndarray:
     grasps of this object alone, the widest jaw nearest its footprint centre (a mesh object:
     nearest its centre of mass); NaN if none.
     A mesh object (the same parts in every env) is labelled once, unrotated, at the origin."""
-    if obj.kind.startswith(MESH_PREFIX):
-        key = (obj.kind, cfg)
-        if key not in _MESH_GRASPS:
-            _MESH_GRASPS[key] = oracle_grasp(dataclasses.replace(obj, kind="mesh", pos=(0.0, 0.0, obj.pos[2]),
-                                                                 yaw=0.0), cfg)
-        return _MESH_GRASPS[key].copy()
+    if not obj.kind.startswith(MESH_PREFIX):
+        return _best_grasp(obj, cfg, mesh=False)
+    key = (obj.kind, cfg)
+    if key not in _MESH_GRASPS:
+        _MESH_GRASPS[key] = _best_grasp(dataclasses.replace(obj, pos=(0.0, 0.0, obj.pos[2]), yaw=0.0), cfg, mesh=True)
+    return _MESH_GRASPS[key].copy()
+
+
+def _best_grasp(obj: Any, cfg: Any, mesh: bool) -> np.ndarray:
+    """oracle_grasp's choice among the labeller's grasps of obj alone, in obj's frame."""
     g = grasps.grasp_candidates(scenes.Scene((obj,), cfg))
     if len(g) == 0:
         return np.full(5, np.nan)
@@ -339,30 +339,17 @@ def oracle_grasp(obj: Any, cfg: Any) -> np.ndarray:
     rel = g.center[:, :2] - np.asarray(obj.pos[:2])
     local = np.c_[c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]]
     z = g.center[:, 2] - obj.pos[2]
-    if obj.kind == "mesh":  # nearest the centre of mass (5 mm bins), in 3-D, then the widest jaw: a ball
+    if mesh:  # nearest the centre of mass (5 mm bins), in 3-D, then the widest jaw: a ball
         # at its equator, a hammer at its balance point (a long lever twists out of the pads); jaws
         # at least the pads' width first (the labeller checks the fingers' path over the jaw only)
-        dist = np.linalg.norm(np.c_[local, z] - _mass_centre(obj.parts), axis=1)
+        masses = [hull_mass(p.vertices) for p in obj.parts]  # one density: volume-weighted centroids
+        com = np.average([c for _, c in masses], axis=0, weights=[m for m, _ in masses])
+        dist = np.linalg.norm(np.c_[local, z] - com, axis=1)
         best = int(np.lexsort((dist, -g.jaw, np.floor(dist / 0.005), g.jaw < robot.PAD_WIDTH - 1e-9))[0])
     else:
         dist = np.linalg.norm(local - np.mean([p.pos[:2] for p in obj.parts], axis=0), axis=1)
         best = int(np.lexsort((dist, -g.jaw))[0])
     return np.array([*local[best], z[best], g.yaw[best] - obj.yaw, g.opening[best]])
-
-
-def _mass_centre(parts: tuple) -> np.ndarray:
-    """Centre of mass [3] of convex mesh parts of one density (volume-weighted hull centroids)."""
-    from scipy.spatial import ConvexHull
-
-    vols, cents = [], []
-    for p in parts:
-        h = ConvexHull(p.vertices)
-        tet = p.vertices[h.simplices]  # [F, 3, 3] faces; tetrahedra with the hull's mean point
-        c0 = p.vertices.mean(0)
-        vol = np.abs(np.einsum("ij,ij->i", tet[:, 0] - c0, np.cross(tet[:, 1] - c0, tet[:, 2] - c0))) / 6
-        vols.append(vol.sum())
-        cents.append((vol[:, None] * (tet.sum(1) + c0) / 4).sum(0) / vol.sum())
-    return np.average(cents, axis=0, weights=vols)
 
 
 def holdability(kind: str, cfg: SimConfig) -> dict[str, Any]:
@@ -433,15 +420,13 @@ def _mesh_physics(obj: Any, cfg: SimConfig, rng: np.random.Generator) -> Any:
     density), each scaled by a factor uniform in 1 +- cfg.mesh_variation; other kinds unchanged."""
     if not obj.kind.startswith(MESH_PREFIX):
         return obj
-    from scipy.spatial import ConvexHull
-
     from hrg_jax.world import shapes
 
     sc = cfg.scene_config()
     asset = shapes.mesh_asset(sc, obj.kind[len(MESH_PREFIX):])
     f_mul, m_mul = rng.uniform(1 - cfg.mesh_variation, 1 + cfg.mesh_variation, 2)
     friction = obj.friction if asset.friction is None else asset.friction
-    mass = asset.mass if asset.mass is not None else cfg.density * sum(ConvexHull(p.vertices).volume
+    mass = asset.mass if asset.mass is not None else cfg.density * sum(hull_mass(p.vertices)[0]
                                                                        for p in obj.parts)
     return dataclasses.replace(obj, friction=float(friction * f_mul), mass=float(mass * m_mul))
 

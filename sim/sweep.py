@@ -157,18 +157,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.move < 0 or args.drift < 0:
         raise SystemExit(f"--move {args.move} and --drift {args.drift} must be >= 0 (m, m/s)")
     configs = sweep_configs(args)
-    outs, timings, spec = [], [], {}
+    outs, infos, spec = [], [], {}
     for g, cfg in enumerate(configs):  # env ids continue over the groups: env i's scene is (seed, i)
         if len(configs) > 1:
             print(f"group {g + 1}/{len(configs)}: {', '.join(cfg.kinds)}", flush=True)
-        out, timing, spec = simulate(args, cfg, g * args.num_envs)
+        out, info, spec = simulate(args, cfg, g * args.num_envs)
         outs.append(out)
-        timings.append(timing)
+        infos.append(info)
     out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-    run_s = sum(t["run_s"] for t in timings)
-    compile_s = sum(t["compile_s"] for t in timings)
-    trace_s = sum(t["trace_s"] for t in timings)
-    export_cache = ",".join(sorted({t["export_cache"] for t in timings}))
+    run_s = sum(t["run_s"] for t in infos)
+    compile_s = sum(t["compile_s"] for t in infos)
+    trace_s = sum(t["trace_s"] for t in infos)
+    export_cache = ",".join(sorted({t["export_cache"] for t in infos}))
     cfg = configs[0]
     objects = [[k[len(E.MESH_PREFIX):] if k.startswith(E.MESH_PREFIX) else k
                 for k in (c.slot_kind(j) for j in range(c.num_objects))] for c in configs]
@@ -187,12 +187,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "objects": args.objects, "kinds": list(cfg.kinds), "grip_force_n": cfg.grip_force,
         "workspace_half": cfg.workspace_half, "start_height": args.start_height, "resolution": args.resolution,
         "episode_physics_steps": cfg.episode_steps * cfg.substeps,
-        "devices": jax.device_count() if args.physics == "mjx" else 1, "processes": nproc, "chunk": timings[0]["chunk"],
+        "devices": jax.device_count() if args.physics == "mjx" else 1, "processes": nproc, "chunk": infos[0]["chunk"],
         "checkpoint": args.checkpoint, "model": spec,
     }
     if args.objects_dir:
         summary |= {"objects_dir": args.objects_dir, "groups": objects, "envs_per_group": args.num_envs}
-        summary |= object_summary(out, env_objects, args)
+        summary |= object_summary(out, env_objects, args.task, cfg)
     if clear:
         summary |= clear_summary(out, args.objects, run_s)
     if args.against:  # this sweep's rows, as outcomes.csv will hold them, against the other's
@@ -208,16 +208,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.render > 0 and jax.process_index() == 0:
         from sim import render
 
-        perception, net, intr, mj = timings[0]["render"]
+        perception, net, intr, mj = infos[0]["render"]
         params = E.params_from_scenes(args.seed, args.render, cfg, move=args.move, drift=args.drift)
-        q0 = timings[0]["q0"]
+        q0 = infos[0]["q0"]
         summary["render"] = str(render.render_rollouts(cfg, mj, params, q0, perception, net, intr,
                                                        args.render, Path(args.out), args.mode in ("open", "oracle-open")))
     return summary
 
 
 def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[str, Any], dict[str, Any], dict]:
-    """Envs env_start..env_start+num_envs-1 of one compiled group (cfg): (outcomes, timings, model spec)."""
+    """Envs env_start..env_start+num_envs-1 of one compiled group (cfg): (outcomes, info, model spec);
+    info holds the timings and what --render re-runs (perception, network, intrinsics, model, start pose)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -304,18 +305,18 @@ def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[s
         run_s, compile_s = time.perf_counter() - t0, float("nan")
         trace_s, export_cache = float("nan"), "n/a"
     out = {k: np.asarray(v)[: args.num_envs] for k, v in out.items()}
-    timing = {"run_s": run_s, "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
-              "chunk": chunk, "render": (perception, net, intr, mj), "q0": q0}
-    return out, timing, spec
+    info = {"run_s": run_s, "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
+            "chunk": chunk, "render": (perception, net, intr, mj), "q0": q0}
+    return out, info, spec
 
 
-def object_summary(out: dict[str, Any], env_objects: list[list[str]], args: argparse.Namespace) -> dict[str, Any]:
+def object_summary(out: dict[str, Any], env_objects: list[list[str]], task: str, cfg: Any) -> dict[str, Any]:
     """Per object of an --objects-dir sweep: envs, successes (grasp task: the env's first slot's
     object, which the oracle grasps first; clear: objects removed of those placed), the rate and
     its Wilson interval, whether the labeller found any grasp (an oracle grasp exists)."""
     rows: dict[str, dict[str, Any]] = {}
     for i, objs in enumerate(env_objects):
-        if args.task == "clear":
+        if task == "clear":
             removed = {int(r) for a, s, r in zip(out["log_active"][i], out["log_success"][i], out["log_removed"][i])
                        if a and s}
             for k, name in enumerate(objs):
@@ -328,8 +329,7 @@ def object_summary(out: dict[str, Any], env_objects: list[list[str]], args: argp
             r["successes"] += int(out["success"][i])
     from sim import env as E
 
-    cfg = sweep_configs(args)[0]
-    for name, r in rows.items():
+    for name, r in rows.items():  # holdability depends on the scene world's settings, not the group
         r["rate"] = r["successes"] / r["placed"]
         r["ci95"] = list(wilson_interval(r["successes"], r["placed"]))
         r |= E.holdability(E.MESH_PREFIX + name, cfg)

@@ -93,6 +93,17 @@ def hull_planes(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _HULL_CACHE[key]
 
 
+def hull_mass(v: np.ndarray) -> tuple[float, np.ndarray]:
+    """(volume, centroid [3]) of the convex hull of vertices v [N, 3] (MuJoCo's volume of a
+    convex mesh): tetrahedra from the mean vertex to each hull triangle."""
+    v = np.asarray(v, dtype=np.float64)
+    hull = ConvexHull(v)
+    tet = v[hull.simplices]  # [F, 3, 3]
+    c0 = v.mean(0)
+    vol = np.abs(np.einsum("ij,ij->i", tet[:, 0] - c0, np.cross(tet[:, 1] - c0, tet[:, 2] - c0))) / 6
+    return float(hull.volume), (vol[:, None] * (tet.sum(1) + c0) / 4).sum(0) / vol.sum()
+
+
 def part_inside(part: Part, pts: np.ndarray) -> np.ndarray:
     """Whether points [P,3] given in the part's own frame lie inside it."""
     if part.type == "box":

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from hrg_jax.world.config import SceneConfig
-from hrg_jax.world.geometry import MAX_VERTICES, Part, convex_part, prism_vertices
+from hrg_jax.world.geometry import MAX_VERTICES, Part, convex_part, hull_planes, prism_vertices
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")
 
@@ -290,13 +290,13 @@ def obj_groups(path: str | Path) -> list[np.ndarray]:
 
 def is_convex(points: np.ndarray, tol: float = 1e-3) -> bool:
     """Whether every point lies within tol (relative to the extent) of its convex hull's surface."""
-    from scipy.spatial import ConvexHull, QhullError
+    from scipy.spatial import QhullError
 
     try:
-        eq = ConvexHull(points).equations
+        normals, offsets = hull_planes(points)
     except (QhullError, ValueError):
         return False
-    depth = -(points @ eq[:, :3].T + eq[:, 3]).max(axis=1)  # distance inside the nearest face
+    depth = (offsets - points @ normals.T).min(axis=1)  # distance inside the nearest face
     return bool(np.all(depth <= tol * np.ptp(points, axis=0).max()))
 
 
