@@ -159,6 +159,11 @@ def final_schedule(cfg: "SimConfigLike", best: Plan) -> tuple[jax.Array, jax.Arr
     goals = jnp.concatenate([jnp.broadcast_to(g, (n, 4)) for g, n, _, _ in phases])
     rates = jnp.concatenate([jnp.full((n,), r, jnp.float32) for _, n, r, _ in phases])
     grips = jnp.concatenate([jnp.broadcast_to(f, (n,)) for _, n, _, f in phases])
+    if cfg.grip_force > 0:  # the close ramps from open to the force target (docs/SIM_TASKS.md:
+        # a step to it hit light parts at full speed: medium clamp 16/32, scissors 0/32 native)
+        d, n, opened = cfg.descend_steps, cfg.close_steps, phases[0][3]
+        ramp = opened + (cfg.close_command - opened) * (jnp.arange(1, n + 1, dtype=jnp.float32) / n)
+        grips = grips.at[d:d + n].set(ramp.astype(grips.dtype))
     return goals, rates, grips
 
 

@@ -85,7 +85,8 @@ class SimConfig:
     mesh_dir: str | None = None
     mesh_variation: float = 0.2
     # N a finger when the hand closes; 0: the position servo to closed, whose force shrinks with
-    # the opening left (2-7 N a finger on 1-4 cm objects: too weak for a 0.6 kg bottle)
+    # the opening left (2-7 N a finger on 1-4 cm objects: too weak for a 0.6 kg bottle); with a
+    # force the finger command ramps from open to the force target over the close phase
     grip_force: float = 0.0
     # tasks (paper §IV): "grasp" one attempt; "clear" repeats attempts until the table is
     # clear, max_failures consecutive failures or `attempts` attempts (VGN's clutter removal)

@@ -40,17 +40,13 @@ def _box_group(name: str, lo: np.ndarray, hi: np.ndarray, first: int) -> str:
     return "\n".join(lines)
 
 
-def write_object(folder: Path, mass: float = 0.15, friction: float = 0.9, scale: str = "1 1 1",
-                 parts: int = 2) -> Path:
+def write_object(folder: Path, mass: float = 0.15, friction: float = 0.9, scale: str = "1 1 1") -> Path:
     """An object folder in metres: a 3.5 x 5 x 4 cm block, as two 3.5 x 2.5 x 4 cm boxes side by
-    side (or one), off the origin and below z = 0 (the loader rests it on the table and centres it)."""
+    side, off the origin and below z = 0 (the loader rests it on the table and centres it)."""
     folder.mkdir(parents=True)
-    if parts == 2:
-        a = _box_group("part_a", np.array([0.10, 0.20, -0.03]), np.array([0.135, 0.225, 0.01]), 1)
-        b = _box_group("part_b", np.array([0.10, 0.225, -0.03]), np.array([0.135, 0.25, 0.01]), 9)
-        text = a + "\n" + b + "\n"
-    else:
-        text = _box_group("block", np.array([0.10, 0.20, -0.03]), np.array([0.135, 0.25, 0.01]), 1) + "\n"
+    a = _box_group("part_a", np.array([0.10, 0.20, -0.03]), np.array([0.135, 0.225, 0.01]), 1)
+    b = _box_group("part_b", np.array([0.10, 0.225, -0.03]), np.array([0.135, 0.25, 0.01]), 9)
+    text = a + "\n" + b + "\n"
     (folder / "collision.obj").write_text(text)
     (folder / "model.urdf").write_text(URDF.format(mass=mass, friction=friction, scale=scale))
     return folder
@@ -61,13 +57,6 @@ def objects_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("objects")
     write_object(root / "Brick")
     write_object(root / "Small", mass=0.05, friction=0.7, scale="0.8 0.8 0.8")
-    return root
-
-
-@pytest.fixture(scope="module")
-def block_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("block")
-    write_object(root / "Block", parts=1)
     return root
 
 
@@ -102,11 +91,28 @@ def test_bad_object_folders_are_named(tmp_path: Path) -> None:
         E.SimConfig(kinds=("mesh:Brick",))
 
 
-def test_mesh_object_grasped_alike_on_mjx_and_native(block_dir: Path) -> None:
-    """Slot 0 holds the mesh object (one convex part) in every env; mass and friction vary per
+def test_grip_force_close_ramps_and_servo_close_steps() -> None:
+    """With a grip force the finger command falls linearly from open to the force target over
+    the close phase (a step hit light parts at full speed); the position servo still steps."""
+    plan = C.Plan(jnp.array([0.0, 0.0, 0.05]), jnp.array(0.0), jnp.array(0.04), jnp.array(1.0), jnp.array(True))
+    force, servo = E.SimConfig(grip_force=20.0), E.SimConfig()
+    d, n = force.descend_steps, force.close_steps
+    opened = float(C.grip_open(plan))
+    g = np.asarray(C.final_schedule(force, plan)[2])
+    np.testing.assert_allclose(g[:d], opened)
+    np.testing.assert_allclose(g[d:d + n], opened + (force.close_command - opened) * np.arange(1, n + 1) / n,
+                               rtol=1e-6)
+    np.testing.assert_allclose(g[d + n:], force.close_command)
+    assert force.close_command < -0.05  # beyond closed: the servo presses with the force
+    g0 = np.asarray(C.final_schedule(servo, plan)[2])
+    np.testing.assert_allclose(g0[d:], 0.0)
+
+
+def test_mesh_object_grasped_alike_on_mjx_and_native(objects_dir: Path) -> None:
+    """Slot 0 holds the mesh object (two convex parts) in every env; mass and friction vary per
     env around the URDF's; the oracle lifts it on native physics and MJX gives the same outcome
-    per env. (The two-part Brick is lifted on native physics but dropped on MJX: docs/SIM_TASKS.md.)"""
-    cfg = E.SimConfig(kinds=("mesh:Block",), mesh_dir=str(block_dir), grip_force=20.0)
+    per env (with a step close instead of the ramp, MJX dropped this block: docs/SIM_TASKS.md)."""
+    cfg = E.SimConfig(kinds=("mesh:Brick",), mesh_dir=str(objects_dir), grip_force=20.0)
     mj = E.build_model(cfg)
     idx = E.object_index(mj, cfg)
     params = E.params_from_scenes(3, 2, cfg)
