@@ -49,7 +49,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                          "in metres) instead of --kinds: the object list is swept over the slots, one group "
                          "of --objects objects per compiled batch, --num-envs envs per group")
     ap.add_argument("--grip-force", type=float, default=None,
-                    help="N a finger when the hand closes (the Franka hand: up to 70); 0: the position servo to "
+                    help="N a finger when the hand closes, the command ramped over the close phase (the Franka "
+                         "hand: up to 70); 0: the position servo to "
                          "closed, 2-7 N a finger, with which the primitive-kind tables were measured (default: "
                          "20 with --objects-dir, else 0)")
     ap.add_argument("--workspace-half", type=float, default=0.12,
