@@ -137,16 +137,20 @@ def control_step(ctrl: CtrlState, q_cmd: jax.Array, goal: jax.Array, max_xy: jax
 
 
 def final_phases(cfg: "SimConfigLike", best: Plan) -> list[tuple[jax.Array, int, float, jax.Array]]:
-    """After the last viewpoint: (goal, steps, rate m/step, finger command) of descend, close,
-    lift and hold, aligned to the most reliable plan (paper §III-C)."""
+    """After the last viewpoint: (goal, steps, rate m/step, finger command, or one per step) of
+    descend, close, lift and hold, aligned to the most reliable plan (paper §III-C)."""
     dt = cfg.control_dt
     goal = jnp.concatenate([best.xyz, best.psi[None]])
     lift = goal.at[2].add(cfg.lift_height)
     lift_rate = cfg.lift_height / max(cfg.lift_steps * 0.7, 1.0)
-    closed = jnp.full_like(best.opening, cfg.close_command)
+    opened, closed = grip_open(best), jnp.full_like(best.opening, cfg.close_command)
+    closing = closed
+    if cfg.grip_force > 0:  # the close ramps from open to the force target (docs/SIM_TASKS.md:
+        # a step to it hit light parts at full speed: medium clamp 16/32, scissors 0/32 native)
+        closing = opened + (closed - opened) * (jnp.arange(1, cfg.close_steps + 1, dtype=jnp.float32) / cfg.close_steps)
     return [
-        (goal, cfg.descend_steps, cfg.final_speed * dt, grip_open(best)),
-        (goal, cfg.close_steps, cfg.final_speed * dt, closed),
+        (goal, cfg.descend_steps, cfg.final_speed * dt, opened),
+        (goal, cfg.close_steps, cfg.final_speed * dt, closing),
         (lift, cfg.lift_steps, lift_rate, closed),
         (lift, cfg.hold_steps, lift_rate, closed),
     ]
@@ -159,11 +163,6 @@ def final_schedule(cfg: "SimConfigLike", best: Plan) -> tuple[jax.Array, jax.Arr
     goals = jnp.concatenate([jnp.broadcast_to(g, (n, 4)) for g, n, _, _ in phases])
     rates = jnp.concatenate([jnp.full((n,), r, jnp.float32) for _, n, r, _ in phases])
     grips = jnp.concatenate([jnp.broadcast_to(f, (n,)) for _, n, _, f in phases])
-    if cfg.grip_force > 0:  # the close ramps from open to the force target (docs/SIM_TASKS.md:
-        # a step to it hit light parts at full speed: medium clamp 16/32, scissors 0/32 native)
-        d, n, opened = cfg.descend_steps, cfg.close_steps, phases[0][3]
-        ramp = opened + (cfg.close_command - opened) * (jnp.arange(1, n + 1, dtype=jnp.float32) / n)
-        grips = grips.at[d:d + n].set(ramp.astype(grips.dtype))
     return goals, rates, grips
 
 

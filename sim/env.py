@@ -13,7 +13,7 @@ from flax import struct
 from mujoco import mjx
 
 from hrg_jax.world import grasps, scenes
-from hrg_jax.world.geometry import hull_mass
+from hrg_jax.world.geometry import hull_mass, hull_planes
 from hrg_jax.world.config import SceneConfig
 from sim import controller, robot, tasks
 
@@ -201,9 +201,14 @@ def _part_geom(name: str, part: Any, friction: float, density: float) -> tuple[s
                 f'quat="{_fmt(part.quat)}" {common}/>')
 
 
+def _volume(parts: tuple) -> float:
+    """Summed hull volume of mesh parts (m^3), as MuJoCo computes a convex mesh's mass."""
+    return sum(hull_mass(p.vertices)[0] for p in parts)
+
+
 def _density(obj: Any, default: float) -> float:
     """Density giving the object its mass (ObjectSpec.mass over its parts' hull volumes), else default."""
-    return default if obj.mass is None else float(obj.mass / sum(hull_mass(p.vertices)[0] for p in obj.parts))
+    return default if obj.mass is None else float(obj.mass / _volume(obj.parts))
 
 
 def _fmt(values: Any) -> str:
@@ -358,14 +363,12 @@ def holdability(kind: str, cfg: SimConfig) -> dict[str, Any]:
     reason if not: the oracle's grasp (the labeller's collision-free antipodal grasps), the
     object's narrowest horizontal width (a top-down grasp closes horizontally) and its narrowest
     width in any direction (over its hull's face normals: the narrowest any rest pose offers)."""
-    from scipy.spatial import ConvexHull
-
     sc = cfg.scene_config()
     _, parts, height = scenes.make_object(kind, np.random.default_rng(0), sc)
     v = np.concatenate([p.vertices if p.type == "mesh" else np.asarray([p.pos]) for p in parts])
     yaw = np.linspace(0, np.pi, 181)
     narrow_h = float(np.min(np.ptp(v[:, :2] @ np.stack([np.cos(yaw), np.sin(yaw)]), axis=0)))
-    normals = ConvexHull(v).equations[:, :3]
+    normals, _ = hull_planes(v)
     narrow = float(np.min(np.ptp(v @ normals.T, axis=0)))
     obj = scenes.ObjectSpec(kind, (), (0.0, 0.0, 0.0), 0.0, (1, 1, 1, 1), 1.0, parts, height, 0.0)
     ok = bool(np.all(np.isfinite(oracle_grasp(obj, sc))))
@@ -427,8 +430,7 @@ def _mesh_physics(obj: Any, cfg: SimConfig, rng: np.random.Generator) -> Any:
     asset = shapes.mesh_asset(sc, obj.kind[len(MESH_PREFIX):])
     f_mul, m_mul = rng.uniform(1 - cfg.mesh_variation, 1 + cfg.mesh_variation, 2)
     friction = obj.friction if asset.friction is None else asset.friction
-    mass = asset.mass if asset.mass is not None else cfg.density * sum(hull_mass(p.vertices)[0]
-                                                                       for p in obj.parts)
+    mass = asset.mass if asset.mass is not None else cfg.density * _volume(obj.parts)
     return dataclasses.replace(obj, friction=float(friction * f_mul), mass=float(mass * m_mul))
 
 

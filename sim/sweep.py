@@ -196,16 +196,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         summary |= object_summary(out, env_objects, args.task, cfg)
     if clear:
         summary |= clear_summary(out, args.objects, run_s)
-    if args.against:  # this sweep's rows, as outcomes.csv will hold them, against the other's
+    rows = outcome_rows(out, env_objects, clear, args.objects)
+    if args.against:  # this sweep's rows against the other's
         from sim import agree
 
-        mine = [{"objects": "+".join(env_objects[i]), **({"cleared": str(int(out["success"][i])),
-                 "removed": str(int(out["removed"][i]))} if clear else {"success": str(int(out["success"][i]))})}
-                for i in range(len(env_objects))]
         summary |= {"against": args.against,
-                    **agree.agreement(mine, agree.read_outcomes(Path(args.against)), f"--against {args.against}")}
+                    **agree.agreement(rows, agree.read_outcomes(Path(args.against)), f"--against {args.against}")}
     if jax.process_index() == 0:  # one summary for the whole sweep
-        (write_clear if clear else write)(Path(args.out), summary, out, env_objects)
+        write(Path(args.out), summary, rows)
     if args.render > 0 and jax.process_index() == 0:
         from sim import render
 
@@ -364,37 +362,41 @@ def clear_summary(out: dict[str, Any], objects: int, run_s: float) -> dict[str, 
     }
 
 
-def write_clear(out_dir: Path, summary: dict[str, Any], out: dict[str, Any], env_objects: list[list[str]]) -> None:
-    """DIR/summary.json and DIR/outcomes.csv of a clearing sweep (one row per env, with its attempt
-    log: S<k> a success that removed object k, F a failure)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-    with open(out_dir / "outcomes.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["env", "objects", "cleared", "failed_nan", "attempts", "successes", "removed", "placed",
-                    "sim_time_s", "attempt_log"])
-        for i in range(summary["num_envs"]):
+CLEAR_COLUMNS = ("env", "objects", "cleared", "failed_nan", "attempts", "successes", "removed", "placed",
+                 "sim_time_s", "attempt_log")
+GRASP_COLUMNS = ("env", "objects", "success", "failed_nan", "lift_dz", "opening", "grasp_x", "grasp_y",
+                 "grasp_z", "grasp_psi", "grasp_opening", "grasp_quality", "grasp_valid")
+
+
+def outcome_rows(out: dict[str, Any], env_objects: list[list[str]], clear: bool, placed: int) -> list[dict[str, str]]:
+    """outcomes.csv's rows, as strings, one per env: a clearing sweep's with its attempt log (S<k> a
+    success that removed object k, F a failure), else one grasp's."""
+    rows = []
+    for i, objs in enumerate(env_objects):
+        if clear:
             log = [f"S{int(r)}" if s else "F" for a, s, r in
                    zip(out["log_active"][i], out["log_success"][i], out["log_removed"][i]) if a]
-            w.writerow([i, "+".join(env_objects[i]), int(out["success"][i]), int(out["failed"][i]), int(out["attempts"][i]),
-                        int(out["successes"][i]), int(out["removed"][i]), summary["objects"],
-                        f"{out['sim_time'][i]:.2f}", " ".join(log)])
+            vals = [i, "+".join(objs), int(out["success"][i]), int(out["failed"][i]), int(out["attempts"][i]),
+                    int(out["successes"][i]), int(out["removed"][i]), placed, f"{out['sim_time'][i]:.2f}",
+                    " ".join(log)]
+        else:
+            x, y, z = (float(v) for v in out["grasp_xyz"][i])
+            vals = [i, "+".join(objs), int(out["success"][i]), int(out["failed"][i]), f"{out['lift_dz'][i]:.5f}",
+                    f"{out['opening'][i]:.5f}", f"{x:.5f}", f"{y:.5f}", f"{z:.5f}",
+                    f"{out['grasp_psi'][i]:.4f}", f"{out['grasp_opening'][i]:.5f}",
+                    f"{out['grasp_quality'][i]:.4f}", int(out["grasp_valid"][i])]
+        rows.append(dict(zip(CLEAR_COLUMNS if clear else GRASP_COLUMNS, map(str, vals))))
+    return rows
 
 
-def write(out_dir: Path, summary: dict[str, Any], out: dict[str, Any], env_objects: list[list[str]]) -> None:
-    """DIR/summary.json and DIR/outcomes.csv (one row per env)."""
+def write(out_dir: Path, summary: dict[str, Any], rows: list[dict[str, str]]) -> None:
+    """DIR/summary.json and DIR/outcomes.csv (outcome_rows: one row per env)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     with open(out_dir / "outcomes.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["env", "objects", "success", "failed_nan", "lift_dz", "opening", "grasp_x", "grasp_y",
-                    "grasp_z", "grasp_psi", "grasp_opening", "grasp_quality", "grasp_valid"])
-        for i in range(summary["num_envs"]):
-            x, y, z = (float(v) for v in out["grasp_xyz"][i])
-            w.writerow([i, "+".join(env_objects[i]), int(out["success"][i]), int(out["failed"][i]), f"{out['lift_dz'][i]:.5f}",
-                        f"{out['opening'][i]:.5f}", f"{x:.5f}", f"{y:.5f}", f"{z:.5f}",
-                        f"{out['grasp_psi'][i]:.4f}", f"{out['grasp_opening'][i]:.5f}",
-                        f"{out['grasp_quality'][i]:.4f}", int(out["grasp_valid"][i])])
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -440,10 +440,11 @@ def make_irregular(kind: str, rng: np.random.Generator, c: SceneConfig) -> tuple
     if kind in BUILDERS:
         return BUILDERS[kind](rng, c)
     name = kind.split(":", 1)[1]
-    lib = _library(str(c.mesh_dir), c.mesh_max_parts) if c.mesh_dir else {}
-    if name not in lib:
-        raise ValueError(f"kind {kind!r}: no mesh {name!r} in SceneConfig.mesh_dir={c.mesh_dir!r}")
+    try:
+        asset = mesh_asset(c, name)
+    except ValueError as e:
+        raise ValueError(f"kind {kind!r}: {e}") from None
     # mesh_size None: the file's own size (object folders are in metres)
-    scale = lib[name].size if c.mesh_size is None else float(rng.uniform(*c.mesh_size))
-    parts = tuple(Part("mesh", (), (0.0, 0.0, 0.0), vertices=v * scale) for v in lib[name].parts)
+    scale = asset.size if c.mesh_size is None else float(rng.uniform(*c.mesh_size))
+    parts = tuple(Part("mesh", (), (0.0, 0.0, 0.0), vertices=v * scale) for v in asset.parts)
     return (scale,), parts, float(max(p.vertices[:, 2].max() for p in parts))
