@@ -177,8 +177,13 @@ def test_hrgnet_training_step_matches_torch() -> None:
 
 @pytest.mark.parametrize("k, s, p, cin, cout", [
     (3, 1, 1, 8, 2), (3, 2, 1, 16, 2), (1, 1, 0, 6, 3), (3, 1, 1, 4, 4),  # shifted output gradient
-    (9, 3, 4, 2, 3), (5, 2, 2, 3, 2), (4, 2, 1, 2, 3), (1, 2, 0, 3, 4), (2, 1, 0, 2, 5)])  # im2col
-def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: int, cin: int, cout: int) -> None:
+    (9, 3, 4, 2, 3), (5, 2, 2, 3, 2), (4, 2, 1, 2, 3), (1, 2, 0, 3, 4), (2, 1, 0, 2, 5),  # im2col
+    (3, 1, 1, 6, 6), (3, 2, 1, 5, 7), (2, 1, 0, 5, 8)])  # XLA's own with Eigen's convolutions
+@pytest.mark.parametrize("eigen", [False, True])
+def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: int, cin: int, cout: int, eigen: bool,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    # With Eigen's convolutions k x k convs wider than 4 channels keep XLA's own kernel gradient.
+    monkeypatch.setattr(conv_ops, "eigen_convolutions_in_effect", lambda: eigen)
     rng = np.random.default_rng(7)
     x = jnp.asarray(rng.normal(size=(3, 11, 12, cin)), jnp.float32)
     w = jnp.asarray(rng.normal(size=(k, k, cin, cout)), jnp.float32)

@@ -32,7 +32,7 @@ def test_onednn_flags_are_set_before_the_backend_starts_and_refused_after() -> N
                          env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, cwd=REPO_ROOT)
     first, second, flags = out.stdout.split(maxsplit=2)
     assert (first, second) == ("True", "False")
-    assert flags.split() == list(runtime.ONEDNN_FLAGS)
+    assert flags.split()[-2:] == list(runtime.ONEDNN_FLAGS)  # after route_convolutions' flag, if any
     assert "cannot take effect" in out.stderr
 
 
@@ -147,6 +147,35 @@ def _cpu(monkeypatch, flags: str | None, env: dict[str, str] | None = None) -> N
         monkeypatch.delenv(k, raising=False)
     for k, v in (env or {}).items():
         monkeypatch.setenv(k, v)
+
+
+def test_eigen_convolutions_follow_the_cpu_and_its_cap(monkeypatch) -> None:
+    from hrg_jax.runtime import eigen_convolutions_here
+
+    amx = "avx2 avx512f avx512_bf16 amx_bf16 amx_tile"
+    _cpu(monkeypatch, amx)
+    assert eigen_convolutions_here() == (False, "AVX-512")
+    _cpu(monkeypatch, "avx2 fma")
+    assert eigen_convolutions_here() == (True, "no AVX-512")
+    _cpu(monkeypatch, amx, {"XLA_FLAGS": "--xla_cpu_max_isa=AVX2"})
+    assert eigen_convolutions_here() == (True, "XLA_FLAGS --xla_cpu_max_isa=AVX2")
+    _cpu(monkeypatch, amx, {"XLA_FLAGS": "--xla_cpu_max_isa=AVX512F"})
+    assert not eigen_convolutions_here()[0]
+    _cpu(monkeypatch, None)
+    assert eigen_convolutions_here() == (False, "CPU flags unknown")
+
+
+@pytest.mark.parametrize("env, appended", [({}, None), ({"HRG_JAX_XLA_DEFAULTS": "0"}, False),
+                                           ({"XLA_FLAGS": "--xla_cpu_experimental_ynn_fusion_type=LIBRARY_FUSION_TYPE_REDUCE"}, False)])
+def test_importing_hrg_jax_routes_convolutions_unless_told_not_to(env: dict, appended: bool | None) -> None:
+    code = "import os, hrg_jax, hrg_jax.runtime as r; print(repr(os.environ.get('XLA_FLAGS', '')), r.eigen_convolutions_here()[0])"
+    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "HRG_JAX_XLA_DEFAULTS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env={**base, **env},
+                         cwd=REPO_ROOT).stdout.split()
+    flags, here = eval(out[0]), out[1] == "True"
+    expected = here if appended is None else appended
+    assert (runtime.EIGEN_CONVOLUTIONS in flags) == expected, (flags, here)
+    assert flags.startswith(env.get("XLA_FLAGS", ""))  # the user's own flags are kept
 
 
 def test_precision_auto_follows_the_cpu_and_its_caps(monkeypatch, caplog) -> None:

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from hrg_jax.runtime import eigen_convolutions_in_effect
+
 Array = jax.Array
 Dtype = Any
 Padding = tuple[tuple[int, int], tuple[int, int]]
@@ -97,6 +99,15 @@ IM2COL_COST = 2.5
 # full-resolution maps so often that the product took 210 ms instead of 11.
 NARROW_INPUT_CHANNELS = 4
 
+# With XLA's Eigen convolutions (hrg_jax.runtime.route_convolutions: CPUs without AVX-512) a
+# k x k conv (k > 1, any stride) whose input and output are both wider than this keeps XLA's
+# own kernel gradient: on the EPYC it ran 2-4x faster than the product for HRNet's 3x3 convs
+# (strided ones too) and for U-Net-sized ones (64-128 channels at 112-224 px), and about even
+# for GG-CNN's 288-channel transposed conv (docs/PERFORMANCE.md, item 10). 1x1 convs, the
+# input conv and GG-CNN's 4-channel heads keep the product (XLA's 2-4x slower there), and so
+# does everything under YNNPACK's convolutions, where XLA's ran 3-10x slower on large maps.
+NARROW_CHANNELS = 4
+
 
 def lax_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
     """XLA's own NHWC convolution by an HWIO kernel (with XLA's own gradient)."""
@@ -105,12 +116,13 @@ def lax_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
 def xla_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
-    """XLA's NHWC convolution by an HWIO kernel, with the kernel gradient as one dot.
+    """XLA's NHWC convolution by an HWIO kernel, with written-out gradients.
 
-    XLA:CPU's own kernel gradient is a convolution whose window is the whole image, on
-    activations first transposed to channels-major: 5 GFLOP/s and 40-60% of a training
-    step (docs/PERFORMANCE.md). Here it is a per-image matrix product (`batched_gram`) of
-    the input's patches, or of its padded self with the shifted output gradient; the input
+    XLA:CPU's own kernel gradient is a convolution whose window is the whole image: for 1x1
+    and strided convs 5-30 GFLOP/s and 40-60% of a training step (docs/PERFORMANCE.md). For
+    those the kernel gradient is a per-image matrix product (`batched_gram`) of the input's
+    patches, or of its padded self with the shifted output gradient; with XLA's Eigen
+    convolutions k x k convs of more than NARROW_CHANNELS channels keep XLA's own. The input
     gradient is `_conv_input_grad`.
     """
     return lax_conv(x, w, stride, padding)
@@ -126,6 +138,9 @@ def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Ar
     if cin <= NARROW_INPUT_CHANNELS:
         g = materialize(g)
     dx = _conv_input_grad(g, w, x, stride, padding)
+    if (kh > 1 or kw > 1) and min(cin, cout) > NARROW_CHANNELS and eigen_convolutions_in_effect():
+        (dw,) = jax.linear_transpose(lambda w_: lax_conv(x, w_, stride, padding), w)(g)
+        return dx, dw
     (pt, pb), (pl, pr) = padding
     xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0))) if pt or pb or pl or pr else x
     n, ho, wo = g.shape[:3]
