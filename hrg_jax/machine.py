@@ -67,15 +67,20 @@ def machine_line() -> str:
 _BF16_CAPS = ("BF16", "AMX", "DEFAULT", "ALL")
 
 
+def xla_isa_cap() -> str | None:
+    """The value of XLA_FLAGS' --xla_cpu_max_isa (upper case), or None."""
+    for word in os.environ.get("XLA_FLAGS", "").split():
+        if word.startswith("--xla_cpu_max_isa="):
+            return word.split("=", 1)[1].upper()
+    return None
+
+
 def bf16_cap() -> str | None:
     """The instruction-set cap (XLA_FLAGS --xla_cpu_max_isa, ONEDNN_MAX_CPU_ISA) that rules out a
     fast bfloat16 path, or None."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    for word in flags.split():
-        if word.startswith("--xla_cpu_max_isa="):
-            value = word.split("=", 1)[1].upper()
-            if not any(c in value for c in _BF16_CAPS):
-                return f"XLA_FLAGS {word}"
+    xla = xla_isa_cap()
+    if xla is not None and not any(c in xla for c in _BF16_CAPS):
+        return f"XLA_FLAGS --xla_cpu_max_isa={xla}"
     onednn = os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper()
     if onednn and not any(c in onednn for c in _BF16_CAPS):
         return f"ONEDNN_MAX_CPU_ISA={onednn}"
@@ -93,3 +98,20 @@ def fast_bfloat16() -> tuple[bool, str]:
     if cap:
         return False, f"{model} has {' and '.join(have)}, but {cap} caps the instruction set below it"
     return True, f"{model} has {' and '.join(have)}"
+
+
+# --xla_cpu_max_isa values below AVX-512.
+_BELOW_AVX512 = ("SSE4_2", "AVX", "AVX2")
+
+
+def eigen_convolutions_faster() -> tuple[bool, str]:
+    """(whether XLA's Eigen convolutions beat YNNPACK's here, why): no AVX-512 in the CPU's
+    flags, or --xla_cpu_max_isa capped below it (docs/PERFORMANCE.md item 11). Unknown flags:
+    False (XLA's default)."""
+    cap = xla_isa_cap()
+    if cap in _BELOW_AVX512:
+        return True, f"XLA_FLAGS --xla_cpu_max_isa={cap}"
+    avx512 = isa()["avx512"]
+    if avx512 is None:
+        return False, "CPU flags unknown"
+    return (not avx512), ("AVX-512" if avx512 else "no AVX-512")

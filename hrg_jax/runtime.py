@@ -23,7 +23,7 @@ import os
 import sys
 from pathlib import Path
 
-from hrg_jax.machine import fast_bfloat16, isa
+from hrg_jax.machine import eigen_convolutions_faster, fast_bfloat16
 
 PRECISION_CHOICES = ("auto", "float32", "bfloat16")
 ONEDNN_FLAGS = ("--xla_cpu_use_onednn=true", "--xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT")
@@ -33,36 +33,21 @@ log = logging.getLogger("hrg_jax")
 # XLA:CPU hands its convolutions to YNNPACK by default. On a CPU without AVX-512 (the EPYC,
 # AVX2) XLA's Eigen convolutions ran faster in alternating runs: HRG-Net W48's forward 300 ->
 # 264 ms, a W18-small train step 5-10% and hrgnet_tiny's 4-8% faster, GG-CNN 6-12% slower
-# (docs/PERFORMANCE.md, item 11). On the AVX-512 Xeon the choice was within noise, so XLA's
-# default stays there.
+# (docs/PERFORMANCE.md, item 11). On the AVX-512 Xeon W18-small's forward moved within noise,
+# so XLA's default stays there (`machine.eigen_convolutions_faster`).
 EIGEN_CONVOLUTIONS = "--xla_cpu_experimental_ynn_fusion_type=-LIBRARY_FUSION_TYPE_INDIVIDUAL_CONVOLUTION"
-_BELOW_AVX512 = ("SSE4_2", "AVX", "AVX2")
-
-
-def eigen_convolutions_here() -> tuple[bool, str]:
-    """(whether XLA's Eigen convolutions beat YNNPACK's on this CPU, why): no AVX-512 in the
-    CPU's flags, or XLA_FLAGS --xla_cpu_max_isa capped below it. Unknown flags: XLA's default."""
-    for word in os.environ.get("XLA_FLAGS", "").split():
-        if word.startswith("--xla_cpu_max_isa=") and word.split("=", 1)[1].upper() in _BELOW_AVX512:
-            return True, f"XLA_FLAGS {word}"
-    avx512 = isa()["avx512"]
-    if avx512 is None:
-        return False, "CPU flags unknown"
-    return (not avx512), ("AVX-512" if avx512 else "no AVX-512")
-
-
 def eigen_convolutions_in_effect() -> bool:
     """Whether this process's XLA_FLAGS take XLA:CPU's convolutions away from YNNPACK (to Eigen)."""
     return "-LIBRARY_FUSION_TYPE_INDIVIDUAL_CONVOLUTION" in os.environ.get("XLA_FLAGS", "")
 
 
 def route_convolutions() -> bool:
-    """Append EIGEN_CONVOLUTIONS to XLA_FLAGS where `eigen_convolutions_here` says so, before jax
+    """Append EIGEN_CONVOLUTIONS to XLA_FLAGS where `eigen_convolutions_faster` says so, before jax
     starts its backends; True if appended. Left alone when XLA_FLAGS already chooses YNNPACK's
     fusions (any --xla_cpu_experimental_ynn_fusion_type), when HRG_JAX_XLA_DEFAULTS=0, or once
     the backends run (XLA reads XLA_FLAGS once)."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if os.environ.get("HRG_JAX_XLA_DEFAULTS") == "0" or "ynn_fusion_type" in flags or not eigen_convolutions_here()[0]:
+    if os.environ.get("HRG_JAX_XLA_DEFAULTS") == "0" or "ynn_fusion_type" in flags or not eigen_convolutions_faster()[0]:
         return False
     if "jax" in sys.modules:
         from jax._src import xla_bridge

@@ -2,6 +2,7 @@
 packed kernels, the oneDNN flags, and accuracy against float32 (docs/PERFORMANCE.md)."""
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -150,29 +151,30 @@ def _cpu(monkeypatch, flags: str | None, env: dict[str, str] | None = None) -> N
 
 
 def test_eigen_convolutions_follow_the_cpu_and_its_cap(monkeypatch) -> None:
-    from hrg_jax.runtime import eigen_convolutions_here
+    from hrg_jax.machine import eigen_convolutions_faster
 
     amx = "avx2 avx512f avx512_bf16 amx_bf16 amx_tile"
     _cpu(monkeypatch, amx)
-    assert eigen_convolutions_here() == (False, "AVX-512")
+    assert eigen_convolutions_faster() == (False, "AVX-512")
     _cpu(monkeypatch, "avx2 fma")
-    assert eigen_convolutions_here() == (True, "no AVX-512")
+    assert eigen_convolutions_faster() == (True, "no AVX-512")
     _cpu(monkeypatch, amx, {"XLA_FLAGS": "--xla_cpu_max_isa=AVX2"})
-    assert eigen_convolutions_here() == (True, "XLA_FLAGS --xla_cpu_max_isa=AVX2")
+    assert eigen_convolutions_faster() == (True, "XLA_FLAGS --xla_cpu_max_isa=AVX2")
     _cpu(monkeypatch, amx, {"XLA_FLAGS": "--xla_cpu_max_isa=AVX512F"})
-    assert not eigen_convolutions_here()[0]
+    assert not eigen_convolutions_faster()[0]
     _cpu(monkeypatch, None)
-    assert eigen_convolutions_here() == (False, "CPU flags unknown")
+    assert eigen_convolutions_faster() == (False, "CPU flags unknown")
 
 
 @pytest.mark.parametrize("env, appended", [({}, None), ({"HRG_JAX_XLA_DEFAULTS": "0"}, False),
                                            ({"XLA_FLAGS": "--xla_cpu_experimental_ynn_fusion_type=LIBRARY_FUSION_TYPE_REDUCE"}, False)])
 def test_importing_hrg_jax_routes_convolutions_unless_told_not_to(env: dict, appended: bool | None) -> None:
-    code = "import os, hrg_jax, hrg_jax.runtime as r; print(repr(os.environ.get('XLA_FLAGS', '')), r.eigen_convolutions_here()[0])"
+    code = ("import json, os, hrg_jax, hrg_jax.machine as m; "
+            "print(json.dumps([os.environ.get('XLA_FLAGS', ''), m.eigen_convolutions_faster()[0]]))")
     base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "HRG_JAX_XLA_DEFAULTS")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env={**base, **env},
-                         cwd=REPO_ROOT).stdout.split()
-    flags, here = eval(out[0]), out[1] == "True"
+                         cwd=REPO_ROOT).stdout
+    flags, here = json.loads(out.splitlines()[-1])
     expected = here if appended is None else appended
     assert (runtime.EIGEN_CONVOLUTIONS in flags) == expected, (flags, here)
     assert flags.startswith(env.get("XLA_FLAGS", ""))  # the user's own flags are kept

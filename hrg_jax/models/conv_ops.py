@@ -118,12 +118,12 @@ def lax_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
 def xla_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
     """XLA's NHWC convolution by an HWIO kernel, with written-out gradients.
 
-    XLA:CPU's own kernel gradient is a convolution whose window is the whole image: for 1x1
-    and strided convs 5-30 GFLOP/s and 40-60% of a training step (docs/PERFORMANCE.md). For
-    those the kernel gradient is a per-image matrix product (`batched_gram`) of the input's
-    patches, or of its padded self with the shifted output gradient; with XLA's Eigen
-    convolutions k x k convs of more than NARROW_CHANNELS channels keep XLA's own. The input
-    gradient is `_conv_input_grad`.
+    XLA:CPU's own kernel gradient is a convolution whose window is the whole image: under
+    YNNPACK's convolutions 5-30 GFLOP/s and 40-60% of a training step, and slow for 1x1 convs
+    under Eigen's too (docs/PERFORMANCE.md items 5, 10). Those take a per-image matrix product
+    (`batched_gram`) of the input's patches, or of its padded self with the shifted output
+    gradient; under Eigen's, k x k convs of more than NARROW_CHANNELS channels keep XLA's own.
+    The input gradient is `_conv_input_grad`.
     """
     return lax_conv(x, w, stride, padding)
 
