@@ -82,6 +82,7 @@ _OLD_CAMERAS = {"synthetic_scale_min_mm": 0.0, "synthetic_scale_max_mm": 0.0, "s
                 "synthetic_fovy_min": 45.0, "synthetic_height_min": 0.2, "synthetic_height_max": 0.55}
 _REALISM_ARMS = [
     Arm("everything", "hrgnet_tiny"),
+    Arm("raw depth (table not levelled)", "hrgnet_tiny", config={"level_depth": False}),
     Arm("wide lenses near, tilt 0-60", "hrgnet_tiny", config=_OLD_CAMERAS),
     Arm("labels 0.8 cm past the contacts", "hrgnet_tiny", config={"synthetic_label_margin": 0.008}),
     Arm("objects from 2.4 cm", "hrgnet_tiny", config={"synthetic_min_size_mm": 0.0}),
@@ -136,7 +137,8 @@ PRESETS: dict[str, GridSpec] = {
     # give the real samples with --real cornell=DIR --real jacquard=DIR.
     "realism": GridSpec(_REALISM_ARMS, ["d"], [0, 1], dict(
         image_size=96, batch_size=16, epochs=20, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
-        synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", **SIM2REAL_DATA, eval_every=10)),
+        synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", **SIM2REAL_DATA, level_depth=True,
+        eval_every=10)),
     # The paper's ablation on real images: 7 arms x 3 seeds on the fixed split of the Cornell
     # crops (give --data-dir); 1 h 50 min on the 2-core EPYC.
     "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),

@@ -43,6 +43,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "synthetic_size": 96,
         "synthetic_rgb": "raycast",  # GL rendering costs ~1 s an image on a CPU
         **SIM2REAL_DATA,
+        "level_depth": True,
         "eval_every": 4,
     },
     # The stronger built-in recipe: HRG-Net W18-small, the same data at twice the scenes, longer.
@@ -58,6 +59,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "synthetic_size": 96,
         "synthetic_rgb": "raycast",
         **SIM2REAL_DATA,
+        "level_depth": True,
         "eval_every": 5,
     },
     # Real RGB images: HRG-Net W18-small on the Cornell crops (docs/DATA.md, docs/RESULTS.md),
@@ -115,6 +117,10 @@ class TrainConfig:
     # Training augmentation: quarter_zoom (quarter turns and a zoom, the public code's) | affine
     # (any rotation, a mirror, scale, shift and colour; for real RGB crops, docs/DATA.md).
     augment: str = "quarter_zoom"
+    # Depth input with the table's plane removed (hrg_jax.data.preprocess.level_depth): every
+    # camera tilt then shows a level table; recorded in model.json, so evaluation and the
+    # predictor level real images the same way (docs/DATA.md "Levelled depth").
+    level_depth: bool = False
     synthetic_num: int = 2000
     synthetic_size: int = 224
     synthetic_objects: int = 5
@@ -195,6 +201,8 @@ class TrainConfig:
                              f"need 1 cm of object above the table), got {self.synthetic_min_size_mm}")
         if not 0 <= self.synthetic_tilt_max < 80:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
+        if self.level_depth and self.input == "rgb":
+            raise ValueError("--level-depth levels the depth channel: use it with --input d or rgbd, not rgb")
         if self.crop_size < 0:
             raise ValueError(f"--crop-size must be >= 0 (0: the dataset's protocol), got {self.crop_size}")
         if self.train_images < 0:
@@ -233,12 +241,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description="Train a grasp network (hrg-jax).")
     ap.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named defaults: " + ", ".join(sorted(PRESETS)))
     for f in dataclasses.fields(TrainConfig):
-        if f.name in ("preset", "model_overrides", "layer_fusion", "skip_bad"):
+        if f.name in ("preset", "model_overrides", "layer_fusion", "skip_bad", "level_depth"):
             continue
         kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
         ap.add_argument(_flag(f.name), type=kind, default=None, help=f"default: {f.default!r}")
     ap.add_argument("--layer-fusion", dest="layer_fusion", action=argparse.BooleanOptionalAction, default=None,
                     help="HRG-Net head on all branches (default) or the high-resolution branch only")
+    ap.add_argument("--level-depth", dest="level_depth", action=argparse.BooleanOptionalAction, default=None,
+                    help="remove the table's plane from the depth input (presets quick, sim2real) or keep it raw "
+                         "(the public code's, the default)")
     ap.add_argument("--skip-bad", dest="skip_bad", action="store_true", default=None,
                     help="skip bad samples and grasp lines (count and names in the log, metrics.csv and "
                          "WORKDIR/bad_samples.json); without it a bad file stops the run at start")

@@ -66,7 +66,7 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
         spec["preprocess"] = models.read_spec(path).get("preprocess")
     else:  # a run not exported yet: the same record, from its config and cached built-in data
         spec["preprocess"] = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, cfg.crop_size,
-                                             config_pixel_scale(cfg, path))
+                                             config_pixel_scale(cfg, path), cfg.level_depth)
     return spec, module, variables, cfg
 
 
@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
         "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
         "crop_size": protocol_crop_size(cfg.dataset, cfg.image_size, cfg.crop_size or None),
-        "label_crop_leak": cfg.crop == "label_center", "n_bad": n_bad,
+        "label_crop_leak": cfg.crop == "label_center", "level_depth": cfg.level_depth, "n_bad": n_bad,
     }
     if n_bad:
         results["bad_samples"] = bad
@@ -213,9 +213,10 @@ def _eval_config(cfg: TrainConfig | None, spec: dict[str, Any], args: argparse.N
     """The data side of evaluation: the workdir's config, overridden by flags."""
     pre = spec.get("preprocess") or {}
     base = cfg or TrainConfig(model=spec["model"], input=spec.get("input", "d"),
-                              image_size=int(pre.get("image_size", spec.get("image_size", 224))))
+                              image_size=int(pre.get("image_size", spec.get("image_size", 224))),
+                              level_depth=bool(pre.get("level_depth", False)))
     changes = {k: getattr(args, k) for k in ("dataset", "data_dir", "image_size", "fold", "depth", "crop",
-                                             "crop_size") if getattr(args, k, None) is not None}
+                                             "crop_size", "level_depth") if getattr(args, k, None) is not None}
     if args.skip_bad:
         changes["skip_bad"] = True
     dataset = changes.get("dataset", base.dataset)
@@ -255,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--crop-size", type=int, default=None,
                     help="input window in source pixels, resized to --image-size (default: the dataset's "
                          "protocol: Cornell image-size px at native resolution, Jacquard the whole image)")
+    ap.add_argument("--level-depth", dest="level_depth", action=argparse.BooleanOptionalAction, default=None,
+                    help="remove the table's plane from the depth (default: as the model was trained, model.json)")
     ap.add_argument("--skip-bad", action="store_true",
                     help="skip bad samples and lines (count in results.json, list in bad_samples.json); "
                          "without it a bad file stops the evaluation at start")

@@ -52,7 +52,7 @@ def make_datasets(cfg: TrainConfig, workdir: Path) -> tuple[object, object]:
         depth = "stereo" if cfg.synthetic_depth == "noisy" else "perfect"
     return build_dataset(kind, data_dir, input_mode=cfg.input, output_size=cfg.image_size, depth=depth,
                          crop=cfg.crop, crop_size=cfg.crop_size or None, split=cfg.split, fold=cfg.fold,
-                         seed=cfg.seed, skip_bad=cfg.skip_bad, augment=cfg.augment)
+                         seed=cfg.seed, skip_bad=cfg.skip_bad, augment=cfg.augment, level_depth=cfg.level_depth)
 
 
 SUBSET_STREAM = 7  # the subset's own stream of the run's seed (the loaders use 0 and 1)

@@ -541,7 +541,7 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per
                        "init_from": cfg.init_from, "train_samples": train_samples,
                        "image_size": cfg.image_size, "crop": cfg.crop,
                        "preprocess": preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop,
-                                                     cfg.crop_size, m_per_px)})
+                                                     cfg.crop_size, m_per_px, cfg.level_depth)})
 
 
 def main(argv: list[str] | None = None) -> RunResult:

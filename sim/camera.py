@@ -52,14 +52,15 @@ def depth_native(m: mujoco.MjModel, d: mujoco.MjData, cam: int, intr: hcam.Camer
     return hcam.depth_from_ranges(dist.reshape(intr.height, intr.width), dirs_cam).astype(np.float32)
 
 
-def sim_protocol(size: int) -> pcore.Protocol:
-    """The camera's whole square image at its own resolution, depth input: no resize."""
-    return pcore.Protocol("d", int(size), None, "sim")
+def sim_protocol(size: int, level: bool = False) -> pcore.Protocol:
+    """The camera's whole square image at its own resolution, depth input: no resize;
+    ``level``: the table's plane removed, for models trained so (model.json "level_depth")."""
+    return pcore.Protocol("d", int(size), None, "sim", bool(level))
 
 
-def network_input(depth: jax.Array) -> jax.Array:
+def network_input(depth: jax.Array, level: bool = False) -> jax.Array:
     """[H, W] z-depth -> [H, W, 1] input, by the predictor's preprocessing (docs/FACTS.md §4)."""
-    return pcore.network_input(depth, None, sim_protocol(depth.shape[0]))
+    return pcore.network_input(depth, None, sim_protocol(depth.shape[0], level))
 
 
 def pixel_to_world(row: jax.Array, col: jax.Array, z: jax.Array, cam_pos: jax.Array,
@@ -105,19 +106,20 @@ def entropy_look(q: jax.Array, depth: jax.Array, cam_pos: jax.Array, cam_mat: ja
 def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int, body: int, *,
                        viewpoint: str = "follow", width_scale: float = hgrasp.WIDTH_SCALE,
                        min_distance: int = hgrasp.MIN_DISTANCE,
-                       threshold: float = hgrasp.THRESHOLD) -> Perception:
-    """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan."""
+                       threshold: float = hgrasp.THRESHOLD, level_depth: bool = False) -> Perception:
+    """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan;
+    ``level_depth`` as the model was trained (its model.json preprocess record)."""
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
     min_distance = pcore.min_distance_for(intr.height, min_distance)  # the predictor's rule
-    protocol = sim_protocol(intr.height)
+    protocol = sim_protocol(intr.height, level_depth)
 
     def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:
         return depth_mjx(m, d, cam, intr), d.cam_xpos[cam], d.cam_xmat[cam].reshape(3, 3)
 
     def plan(obs: tuple, params: Any, net_vars: Any) -> tuple[C.Plan, jax.Array]:
         depth, cam_pos, cam_mat = obs
-        out = module.apply(net_vars, network_input(depth)[None], train=False)
+        out = module.apply(net_vars, network_input(depth, level_depth)[None], train=False)
         maps = {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
         dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
                            threshold=threshold, width_scale=width_scale)  # the predictor's decoder
@@ -128,5 +130,6 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
         return p, look
 
     key = (f"network {module!r} intr={intr} cam={cam} body={body} viewpoint={viewpoint} "
-           f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}")
+           f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}"
+           + (" level_depth" if level_depth else ""))
     return Perception(observe, plan, body, "network", key)

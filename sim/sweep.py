@@ -264,7 +264,8 @@ def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[s
         net = predictor.variables
         perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
                                             int(bodies[0]), viewpoint=args.viewpoint,
-                                            width_scale=float(spec.get("width_scale", 150.0)))
+                                            width_scale=float(spec.get("width_scale", 150.0)),
+                                            level_depth=bool((spec.get("preprocess") or {}).get("level_depth")))
     open_loop = args.mode in ("open", "oracle-open")
     if args.physics == "mjx":
         m = mjx.put_model(mj, device=jax.local_devices()[0])  # not jax.devices()[0]: another process's

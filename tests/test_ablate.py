@@ -72,12 +72,12 @@ def test_realism_preset_varies_only_the_data() -> None:
     runs = ablate.run_configs(spec, Path("out"))
     assert len(runs) == len(spec.arms) * len(spec.seeds) and {c.model for _, c in runs} == {"hrgnet_tiny"}
     fields = ("synthetic_tilt_max", "synthetic_depth", "synthetic_kinds", "synthetic_scale_min_mm",
-              "synthetic_label_margin", "synthetic_min_size_mm")
+              "synthetic_label_margin", "synthetic_min_size_mm", "level_depth")
     data = {a.label: tuple(getattr(c, f) for f in fields) for a, c in runs}
     quick = parse_args(["--preset", "quick"])
-    assert data["everything"] == tuple(getattr(quick, f) for f in fields) == (70.0, "noisy", "all", 1.5, 0.015, 10.0)
+    assert data["everything"] == tuple(getattr(quick, f) for f in fields) == (70.0, "noisy", "all", 1.5, 0.015, 10.0, True)
     changed = {label: [f for f, v, w in zip(fields, d, data["everything"]) if v != w] for label, d in data.items()}
-    assert changed == {"everything": [], "wide lenses near, tilt 0-60": ["synthetic_tilt_max", "synthetic_scale_min_mm"],
+    assert changed == {"everything": [], "raw depth (table not levelled)": ["level_depth"], "wide lenses near, tilt 0-60": ["synthetic_tilt_max", "synthetic_scale_min_mm"],
                        "labels 0.8 cm past the contacts": ["synthetic_label_margin"],
                        "objects from 2.4 cm": ["synthetic_min_size_mm"], "no camera tilt": ["synthetic_tilt_max"],
                        "no sensor noise": ["synthetic_depth"], "primitives only": ["synthetic_kinds"]}

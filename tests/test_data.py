@@ -9,7 +9,7 @@ from hrg_jax.data import Loader, build_dataset
 from hrg_jax.data.augment import Augmentation, rot90_image, rot90_rects
 from hrg_jax.data.jacquard import JacquardSource, format_grasps, parse_grasps, split_by_object
 from hrg_jax.data.loader import pad_grasps
-from hrg_jax.data.preprocess import fill_depth_holes, normalise_depth, prepare
+from hrg_jax.data.preprocess import fill_depth_holes, level_depth, normalise_depth, prepare
 from hrg_jax.grasp import draw_targets
 
 
@@ -154,6 +154,31 @@ def test_validation_batches_are_unaugmented_and_ordered(tiny_synthetic):
     # The pipeline's order: holes (here rays past the horizon of a steep view) filled, then resized.
     depth = cv2.resize(fill_depth_holes(s.depth), (48, 48), interpolation=cv2.INTER_AREA)
     np.testing.assert_allclose(batches[0]["image"][0, ..., 0], normalise_depth(depth), atol=1e-5)
+
+
+def test_level_depth_removes_a_tilted_table_and_keeps_objects():
+    """A steep view's table (4.3 mm of depth a pixel, curved as range images are) goes to 0;
+    objects keep their height, the far floor past the table's edge does not pull the fit."""
+    import jax
+    import jax.numpy as jnp
+
+    rows, cols = np.mgrid[0:96, 0:96]
+    depth = 0.9 + 0.0043 * rows - 0.0011 * cols + 2e-6 * rows * cols + 3e-6 * rows ** 2
+    on_table = np.ones(depth.shape, bool)
+    for (r0, r1, c0, c1), height in [((30, 50, 20, 45), 0.025), ((60, 70, 60, 90), 0.06)]:
+        depth[r0:r1, c0:c1] -= height
+        on_table[r0:r1, c0:c1] = False
+    depth[:4] += 0.7  # the floor
+    on_table[:4] = False
+    depth = depth.astype(np.float32)
+    out = level_depth(depth)
+    assert np.abs(out[on_table]).max() < 1e-5
+    np.testing.assert_allclose(out[30:50, 20:45], -0.025, atol=1e-5)
+    np.testing.assert_allclose(out[60:70, 60:90], -0.06, atol=1e-5)
+    assert np.abs(level_depth(depth - 0.3 * rows / 96) - out).max() < 1e-5  # any tilt: the same input
+    np.testing.assert_allclose(np.asarray(jax.jit(lambda d: level_depth(d, xp=jnp))(depth)), out, atol=1e-6)
+    image, _ = prepare(None, depth, np.zeros((0, 5), np.float32), output_size=96, input_mode="d", level=True)
+    np.testing.assert_allclose(image[..., 0], normalise_depth(out), atol=1e-6)
 
 
 def test_same_batches_for_any_worker_count(tiny_synthetic):

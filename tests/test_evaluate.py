@@ -51,14 +51,29 @@ def test_evaluate_training_workdir(tmp_path: Path) -> None:
     data = synthetic.generate(tmp_path / "data", 12, seed=3, rc=synthetic.RenderConfig(size=48, rgb="raycast"),
                               progress=False, workers=1)
     cfg = TrainConfig(model="ggcnn", data_dir=str(data), image_size=32, batch_size=4, epochs=1, lr=1e-3,
-                      workdir=str(tmp_path / "run"), num_workers=0, max_grasps=16, top_n=2)
+                      workdir=str(tmp_path / "run"), num_workers=0, max_grasps=16, top_n=2, level_depth=True)
     result = train(cfg, quiet=True)
     for checkpoint in ("final", "latest"):
         res = evaluate_main([str(tmp_path / "run"), "--checkpoint", checkpoint, "--top-n", "2", "--batch-size", "4",
                              "--out", str(tmp_path / checkpoint)])
         assert res["checkpoint_step"] == result.step
         assert res["accuracy"] == pytest.approx(result.val["accuracy"])  # same split, same model, same metric
-        assert res["n_images"] == result.val["n_images"]
+        assert res["n_images"] == result.val["n_images"] and res["level_depth"] is True
+    # The exported model alone (no config.json) carries its levelled depth to evaluation and prediction.
+    import shutil
+
+    from hrg_jax.predict import GraspPredictor
+
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(tmp_path / "run" / "model.json", alone)
+    shutil.copytree(tmp_path / "run" / "variables", alone / "variables")
+    res = evaluate_main([str(alone), "--dataset", "synthetic", "--data-dir", str(data), "--top-n", "2",
+                         "--batch-size", "4"])
+    assert res["level_depth"] is True and res["accuracy"] == pytest.approx(result.val["accuracy"])
+    assert GraspPredictor.load(alone).protocol.level
+    assert evaluate_main([str(alone), "--dataset", "synthetic", "--data-dir", str(data), "--no-level-depth",
+                          "--batch-size", "4"])["level_depth"] is False
     # A run not exported yet (model.json absent, as during training): its checkpoint is shown real
     # images at the training scale all the same, read from the cached built-in set.
     from hrg_jax.evaluate import load_model

@@ -78,9 +78,9 @@ def test_jax_network_input_matches_training_pipeline() -> None:
     depth[100:140, 200:260] = 0.0  # holes as 0 and NaN, filled as in training
     depth[300:310, 300:400] = np.nan
     for proto in (Protocol("rgbd", 224, None), Protocol("d", 300, 300), Protocol("rgbd", 96, 700),
-                  Protocol("rgbd", 128, 100)):
+                  Protocol("rgbd", 128, 100), Protocol("d", 96, 380, level=True)):
         ref, _ = prepare(rgb, depth, rects, output_size=proto.image_size, input_mode=proto.input,
-                         crop_size=proto.crop_size)
+                         crop_size=proto.crop_size, level=proto.level)
         got = np.asarray(jax.jit(lambda d, c: core.network_input(d, c, proto))(depth, rgb))
         assert got.shape == ref.shape
         assert np.abs(got[..., 0] - ref[..., 0]).max() < 1e-5  # depth channel
@@ -145,9 +145,14 @@ def test_batched_equals_single(ggcnn: GraspPredictor) -> None:
 
 
 def test_exported_program_in_fresh_process(ggcnn: GraspPredictor, tmp_path: Path) -> None:
-    """Exported image-to-grasps runs with jax alone (no model code) and equals the predictor."""
+    """Exported image-to-grasps runs with jax alone (no model code) and equals the predictor; with
+    levelled depth, so the table fit (quantiles, a 6x6 solve) is in the program too."""
+    import dataclasses
+
+    ggcnn = GraspPredictor(ggcnn.module, ggcnn.variables, ggcnn.spec, dataclasses.replace(ggcnn.protocol, level=True))
     depth = np.stack([_view(0)[0], _view(3)[0]])
     ggcnn.export(tmp_path / "exp", depth.shape[1:], top_k=5)
+    assert json.loads((tmp_path / "exp" / "meta.json").read_text())["preprocess"]["level_depth"] is True
     np.save(tmp_path / "depth.npy", depth)
     ref = ggcnn.arrays(depth, intrinsics=INTR, top_k=5)
     script = f"""
@@ -245,6 +250,10 @@ def test_simulator_perception_uses_the_predictor_core() -> None:
     depth = jnp.asarray(np.random.default_rng(1).uniform(0.3, 0.5, (32, 32)), jnp.float32).at[3:6, 4:9].set(0.0)
     ref = preprocess.normalise_depth(preprocess.fill_depth_holes(depth, xp=jnp), xp=jnp)[..., None]
     assert np.array_equal(np.asarray(cam.network_input(depth)), np.asarray(ref))
+    levelled = preprocess.normalise_depth(preprocess.level_depth(preprocess.fill_depth_holes(depth, xp=jnp), xp=jnp),
+                                          xp=jnp)[..., None]
+    assert np.array_equal(np.asarray(cam.network_input(depth, level=True)), np.asarray(levelled))
+    assert not np.array_equal(np.asarray(levelled), np.asarray(ref))
     maps = {k: jnp.asarray(np.random.default_rng(i).random((32, 32)), jnp.float32) for i, k in enumerate(core.MAPS)}
     ours = core.decode(maps, (32, 32), cam.sim_protocol(32), top_k=3, min_distance=3)
     theirs = hgrasp.decode_with_scores(*(maps[k] for k in core.MAPS), max_grasps=3, min_distance=3)

@@ -93,3 +93,18 @@ def test_released_ggcnn_scores_the_public_figure(converted_ggcnn: Path, real_cor
     assert low <= round(res["accuracy"] * 20) <= high, res["accuracy"]
     assert res["label_crop_leak"] is (crop == "label_center")
     assert json.loads((tmp_path / "results.json").read_text())["accuracy"] == res["accuracy"]
+
+
+def test_levelling_flattens_the_real_board(real_cornell_dir: Path) -> None:
+    """On the real range images (Cornell's steep view), the levelled board is flat to about a
+    millimetre where the raw window spans tens of centimetres of depth (docs/DATA.md)."""
+    from hrg_jax.data.augment import crop_resize
+    from hrg_jax.data.preprocess import crop_window, fill_depth_holes, level_depth
+
+    src = CornellSource(real_cornell_dir)
+    for i in range(len(src)):
+        d = fill_depth_holes(src.load(i, rgb=False).depth)
+        x = crop_resize(d, crop_window(d.shape, "center", 190), 96)
+        flat = level_depth(x)
+        assert np.median(np.abs(x - np.median(x))) > 0.08  # the raw board's slope
+        assert np.median(np.abs(flat)) < 0.002, src.names[i]

@@ -45,6 +45,11 @@ def test_parse_args_presets_and_flags() -> None:
         parse_args(["--loss", "l3"])
     with pytest.raises(ValueError, match="needs --data-dir"):
         parse_args(["--dataset", "jacquard"])
+    # Levelled depth: the built-in recipes' default, off for the paper's, either way by flag.
+    assert cfg.level_depth and parse_args(["--preset", "sim2real"]).level_depth and not paper.level_depth
+    assert not parse_args(["--preset", "quick", "--no-level-depth"]).level_depth
+    with pytest.raises(ValueError, match="--level-depth"):
+        parse_args(["--level-depth", "--input", "rgb"])
 
 
 def test_one_step_end_to_end_hrgnet(tiny_synthetic: Path, tmp_path: Path) -> None:

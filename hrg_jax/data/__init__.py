@@ -50,7 +50,8 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
                   output_size: int = 224, depth: str = "perfect", crop: str = "center",
                   crop_size: int | None = None, split: str = "auto", fold: int = 0, n_folds: int = 5,
                   seed: int = 0, skip_bad: bool = False, zoom_range: tuple[float, float] = (0.5, 1.0),
-                  augment: str = "quarter_zoom", scan: bool = True) -> tuple[GraspDataset, GraspDataset]:
+                  augment: str = "quarter_zoom", scan: bool = True,
+                  level_depth: bool = False) -> tuple[GraspDataset, GraspDataset]:
     """(train, validation) datasets with the published split and input protocol (docs/DATA.md).
 
     Jacquard / synthetic: 90/10 by sorted object folder, the whole image resized to
@@ -62,6 +63,7 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
     the dataset's default (hrg_jax.data.kinds.SPLITS). ``crop_size`` > 0 takes that window
     instead, resized to ``output_size``. ``scan``: check every
     sample's files first (hrg_jax.data.scan): bad ones raise, or are dropped under ``skip_bad``.
+    ``level_depth``: the depth's table plane removed (hrg_jax.data.preprocess.level_depth).
     """
     split = resolve_split(kind, split)
     check_input_mode(kind, input_mode)
@@ -81,6 +83,6 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
         train_idx, val_idx = drop(train_idx, bad), drop(val_idx, bad)
     crop_size = protocol_crop_size(kind, output_size, crop_size)
     common = dict(output_size=output_size, input_mode=input_mode, crop=crop, crop_size=crop_size,
-                  zoom_range=zoom_range, augment=augment)
+                  zoom_range=zoom_range, augment=augment, level=level_depth)
     return (GraspDataset(src, train_idx, meta=dict(meta), **common),
             GraspDataset(src, val_idx, meta=dict(meta), **common))

@@ -39,6 +39,7 @@ class GraspDataset:
     zoom_range: tuple[float, float] = (0.5, 1.0)
     rotate: bool = True
     augment: str = "quarter_zoom"  # quarter_zoom (the public code's) | affine (real RGB crops)
+    level: bool = False  # depth with its table plane removed (preprocess.level_depth)
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -48,7 +49,8 @@ class GraspDataset:
         if self.augment not in POLICIES:
             raise ValueError(f"augment must be one of {POLICIES}, got {self.augment!r}")
         self.meta.update(crop=self.crop, crop_size=self.crop_size, label_leak=warn_label_crop(self.crop),
-                         input_mode=self.input_mode, output_size=self.output_size, augment=self.augment)
+                         input_mode=self.input_mode, output_size=self.output_size, augment=self.augment,
+                         level_depth=self.level)
 
     def __len__(self) -> int:
         """Number of samples in this split."""
@@ -68,7 +70,7 @@ class GraspDataset:
                              depth=self.input_mode != "rgb")
         return prepare(s.rgb, s.depth, s.grasps, output_size=self.output_size,
                        input_mode=self.input_mode, crop=self.crop, crop_size=self.crop_size,
-                       aug=self.augmentation(rng))
+                       aug=self.augmentation(rng), level=self.level)
 
     def source_window(self, pos: int) -> tuple[int, int, int]:
         """The un-augmented crop window (top, left, size) of a sample in source pixels."""

@@ -1,6 +1,7 @@
 """Input preprocessing shared by training, evaluation and the simulator (docs/FACTS.md §4).
 
-Depth: fill holes, subtract the image's mean, clip to [-1, 1]. RGB: /255 minus the image's
+Depth: fill holes, optionally level the table (``level_depth``), subtract the image's mean,
+clip to [-1, 1]. RGB: /255 minus the image's
 mean. Channel order for rgbd: depth, R, G, B. The crop is a square centred on the image
 centre unless the user asks for the public code's label-centred crop, which leaks the label
 position into the input (docs/FACTS.md §3) and is therefore logged and recorded.
@@ -31,6 +32,55 @@ def normalise_depth(depth: Any, xp: Any = np) -> Any:
     """docs/FACTS.md §4: depth minus its per-image mean, clipped to [-1, 1]; works on [...,H,W]."""
     depth = xp.asarray(depth, dtype=xp.float32)
     return xp.clip(depth - xp.mean(depth, axis=(-2, -1), keepdims=True), -1.0, 1.0)
+
+
+# Table levelling (docs/DATA.md "Levelled depth"): the table is fitted by a quadric in the
+# pixel coordinates (a plane seen as z-depth or as range, as Cornell's TIFFs are, curves in the
+# image: a plane alone leaves 5.6 mm of median residual on Cornell's board, the quadric 0.5 mm)
+# to the pixels between these quantiles of the residual, so the nearest 30% (objects stand
+# nearer the camera than the table) and the farthest 5% (filled holes, the floor past the
+# table's edge) do not pull it; a few refits let it settle on the table.
+LEVEL_KEEP: tuple[float, float] = (0.3, 0.95)
+LEVEL_ITERATIONS = 4
+
+
+def level_depth(depth: Any, xp: Any = np) -> Any:
+    """[H, W] depth minus the table surface fitted to it (trimmed least squares, a quadric in
+    the pixel coordinates).
+
+    The table then lies at 0 whatever the camera's tilt, and objects stand out by their height
+    along the rays: a steep real view (Cornell's, ≈55° off the table's normal) looks like a
+    top-down one. ``xp`` is numpy or jax.numpy (the predictor applies it under jit).
+    """
+    d = xp.asarray(depth, dtype=xp.float32)
+    h, w = d.shape[-2:]
+    rows = xp.broadcast_to(((xp.arange(h, dtype=xp.float32) - (h - 1) / 2) / h)[:, None], (h, w)).reshape(-1)
+    cols = xp.broadcast_to(((xp.arange(w, dtype=xp.float32) - (w - 1) / 2) / h)[None, :], (h, w)).reshape(-1)
+    terms = [rows * 0 + 1, cols, rows, cols * cols, cols * rows, rows * rows]
+    basis = xp.stack([t - xp.mean(t) if i >= 3 else t for i, t in enumerate(terms)])  # [6, N], near-orthogonal
+    y = d.reshape(-1) - xp.mean(d)
+    keep = xp.ones(h * w, xp.float32)
+    for _ in range(LEVEL_ITERATIONS):
+        coef = _solve_spd((basis * keep) @ basis.T, (basis * keep) @ y, xp)
+        resid = y - coef @ basis
+        lo, hi = xp.quantile(resid, xp.asarray(LEVEL_KEEP, xp.float32))
+        keep = ((resid >= lo) & (resid <= hi)).astype(xp.float32)
+    return resid.reshape(h, w).astype(xp.float32)
+
+
+def _solve_spd(a: Any, b: Any, xp: Any) -> Any:
+    """x with a x = b for a small symmetric positive definite ``a`` (Gaussian elimination, no
+    pivoting): the same arithmetic in numpy and jax, and no LAPACK call in an exported program."""
+    n = a.shape[0]
+    m = [[a[i, j] for j in range(n)] + [b[i]] for i in range(n)]
+    for i in range(n):
+        for k in range(i + 1, n):
+            f = m[k][i] / m[i][i]
+            m[k] = [m[k][j] - f * m[i][j] for j in range(n + 1)]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (m[i][n] - sum(m[i][j] * x[j] for j in range(i + 1, n))) / m[i][i]
+    return xp.stack(x)
 
 
 def normalise_rgb(rgb: Any, xp: Any = np) -> Any:
@@ -81,14 +131,19 @@ def matched_crop_size(dataset: str, image_size: int, m_per_px: float | None) -> 
 
 
 def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = "center",
-                    crop_size: int | None = None, m_per_px: float | None = None) -> dict:
+                    crop_size: int | None = None, m_per_px: float | None = None,
+                    level: bool = False) -> dict:
     """What a model's inputs were made with, recorded in model.json as ``preprocess``, so that
     evaluation and prediction on a new image apply the same window, scale and channels.
-    ``m_per_px``: the training images' median metres per input pixel, when known (built-in data)."""
+    ``m_per_px``: the training images' median metres per input pixel, when known (built-in data).
+    ``level``: the depth had its table plane removed (``level_depth``), recorded as
+    ``level_depth: true``; absent means not (every model before the option)."""
     spec = {"dataset": dataset, "input": input_mode, "image_size": int(image_size), "crop": crop,
             "crop_size": protocol_crop_size(dataset, image_size, crop_size)}
     if m_per_px is not None:
         spec["m_per_px"] = float(m_per_px)
+    if level:
+        spec["level_depth"] = True
     return spec
 
 
@@ -118,15 +173,17 @@ def warn_label_crop(crop: str) -> bool:
 
 def prepare(rgb: np.ndarray | None, depth: np.ndarray | None, rects: np.ndarray, *,
             output_size: int = 224, input_mode: str = "rgbd", crop: str = "center",
-            crop_size: int | None = None, aug: Augmentation = IDENTITY) -> tuple[np.ndarray, np.ndarray]:
-    """Network input [S,S,C] float32 and rectangles [G,5] in its pixels, after augmentation."""
+            crop_size: int | None = None, aug: Augmentation = IDENTITY,
+            level: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Network input [S,S,C] float32 and rectangles [G,5] in its pixels, after augmentation;
+    ``level``: the depth channel's table plane removed (``level_depth``) before normalising."""
     input_channels(input_mode)
     src = depth if depth is not None else rgb
     window = zoom_window(crop_window(src.shape[:2], crop, crop_size, rects), aug.zoom)
     chans = []
     if input_mode in ("d", "rgbd"):
         d = warp_image(crop_resize(fill_depth_holes(np.asarray(depth, np.float32)), window, output_size), aug)
-        chans.append(normalise_depth(d)[..., None])
+        chans.append(normalise_depth(level_depth(d) if level else d)[..., None])
     if input_mode in ("rgb", "rgbd"):
         c = warp_image(crop_resize(rgb, window, output_size), aug)
         chans.append(normalise_rgb(jitter_colour(c, aug.colour)))

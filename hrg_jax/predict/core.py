@@ -30,6 +30,7 @@ class Protocol:
     image_size: int = 224
     crop_size: int | None = None  # source-pixel side of the centred window; None: the shorter side
     dataset: str = "unknown"
+    level: bool = False  # depth with its table plane removed (model.json "level_depth")
 
     @property
     def needs_depth(self) -> bool:
@@ -72,6 +73,7 @@ def network_input(depth: jax.Array | None, rgb: jax.Array | None, protocol: Prot
     chans = []
     if protocol.needs_depth:  # prepare(): holes filled on the full image, then the window
         d = _resize(preprocess.fill_depth_holes(depth, xp=jnp), shape, window, out)
+        d = preprocess.level_depth(d, xp=jnp) if protocol.level else d
         chans.append(preprocess.normalise_depth(d, xp=jnp)[..., None])
     if protocol.needs_rgb:
         c = _resize(rgb, shape, window, out)

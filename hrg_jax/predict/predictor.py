@@ -28,7 +28,8 @@ def protocol_from(spec: dict[str, Any], cfg: Any = None, *, image_size: int | No
     a logged fallback), with optional overrides (crop_size 0 = the whole image's shorter side)."""
     pre = spec.get("preprocess")
     if pre is None and cfg is not None:
-        pre = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, getattr(cfg, "crop_size", 0))
+        pre = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, getattr(cfg, "crop_size", 0),
+                              level=getattr(cfg, "level_depth", False))
     if pre is None:
         size = int(spec.get("image_size", 224))
         log.warning("model.json has no 'preprocess' record: assuming the whole image (centred square of its "
@@ -40,7 +41,8 @@ def protocol_from(spec: dict[str, Any], cfg: Any = None, *, image_size: int | No
                     pre["crop"])
     size = int(image_size or pre["image_size"])
     crop = pre.get("crop_size") if crop_size is None else (int(crop_size) or None)
-    return core.Protocol(pre.get("input", spec.get("input", "d")), size, crop, pre.get("dataset", "unknown"))
+    return core.Protocol(pre.get("input", spec.get("input", "d")), size, crop, pre.get("dataset", "unknown"),
+                         bool(pre.get("level_depth", False)))
 
 
 class GraspPredictor:
@@ -141,7 +143,7 @@ class GraspPredictor:
                 "calling_convention_version": exp.calling_convention_version,
                 "platforms": list(exp.platforms), "threshold": self.threshold, "width_scale": self.width_scale,
                 "preprocess": {"image_size": self.protocol.image_size, "crop_size": self.protocol.crop_size,
-                               "dataset": self.protocol.dataset}}
+                               "dataset": self.protocol.dataset, "level_depth": self.protocol.level}}
         (directory / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
         shutil.copyfile(exported.__file__, directory / "loader.py")
         return directory
