@@ -259,3 +259,31 @@ def test_simulator_perception_uses_the_predictor_core() -> None:
     theirs = hgrasp.decode_with_scores(*(maps[k] for k in core.MAPS), max_grasps=3, min_distance=3)
     for a, b in zip(ours, theirs):
         assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_matched_window_from_depth_and_intrinsics(tmp_path: Path) -> None:
+    """A built-in-trained model on a real sensor frame: the window that gives the frame the
+    training pixel scale, from fx and the depth (the CLI's --match-scale), levelling kept."""
+    from hrg_jax.data.preprocess import preprocess_spec
+
+    module = models.get("ggcnn", input_channels=1)
+    variables = module.init(jax.random.key(0), jnp.zeros((1, 32, 32, 1)), train=False)
+    out = models.save(tmp_path / "m", "ggcnn", 1, variables, input_mode="d",
+                      extra={"preprocess": preprocess_spec("synthetic", "d", 32, m_per_px=3.2e-3, level=True)})
+    pred = GraspPredictor.load(out)
+    assert pred.protocol.image_size == 32 and pred.protocol.level and pred.protocol.crop_size is None
+    flat = np.full((120, 160), 1.0, np.float32)
+    flat[:10] = 0.0  # holes do not count
+    assert pred.matched_window(flat, (625.0, 625.0, 80.0, 60.0)) == round(32 * 3.2e-3 * 625.0 / 1.0)  # 64
+    assert pred.matched_window(flat * 2, (625.0, 625.0, 80.0, 60.0)) == 32  # twice as far: half the window
+    with pytest.raises(ValueError, match="intrinsics"):
+        pred.matched_window(flat, None)
+    moved = pred.with_window(64)
+    assert moved.protocol.crop_size == 64 and moved.protocol.level and moved.threshold == pred.threshold
+    # The CLI on a real Cornell frame (range about 1 m, fx about 640: a window near 65 px at 32 px).
+    cornell = _shared("cornell_samples", "01", "pcd0100d.tiff")
+    rep = cli_main([str(out), "--depth", str(cornell), "--intrinsics", "640,640,320,240", "--match-scale",
+                    "--out", str(tmp_path / "g.json")])
+    assert 50 <= rep["crop_size"] <= 80 and rep["image_size"] == 32
+    with pytest.raises(SystemExit):
+        cli_main([str(out), "--depth", str(cornell), "--match-scale", "--out", str(tmp_path / "x.json")])

@@ -117,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--image-size", type=int, default=None, help="override the model's recorded input size")
     ap.add_argument("--crop-size", type=int, default=None,
                     help="override the recorded window (source px; 0 = the whole image's shorter side)")
+    ap.add_argument("--match-scale", action="store_true",
+                    help="a model trained on built-in data: choose the window that shows the first --depth image "
+                         "at the model's training pixel scale, from --intrinsics and the depth (it is printed)")
     ap.add_argument("--checkpoint", choices=("final", "latest", "best"), default="final")
     ap.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto",
                     help="network compute dtype; auto: bfloat16 where the CPU has AMX or AVX512-BF16 (several "
@@ -162,6 +165,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ap.error(f"the model reads depth (input {pred.protocol.input!r}): give --depth")
     rgbs = list_inputs(args.rgb, args.rgb_pattern) if args.rgb else []
     depths = list_inputs(args.depth, args.pattern) if args.depth else [None] * len(rgbs)
+    if args.match_scale:
+        if args.crop_size is not None or intr is None or not depths or depths[0] is None:
+            ap.error("--match-scale needs --depth and --intrinsics, and no --crop-size")
+        window = pred.matched_window(read_image(depths[0], "depth", args.depth_scale), intr)
+        if window is None:
+            ap.error(f"{args.model}: no training pixel scale recorded (model.json preprocess.m_per_px); "
+                     "give --crop-size")
+        pred = pred.with_window(window)
+        log.info("a %d px window resized to %d px matches the model's training scale (%.2f mm/px), from the "
+                 "first image's depth and fx", window, pred.protocol.image_size,
+                 1000 * pred.spec["preprocess"]["m_per_px"])
     rgbs = rgbs or [None] * len(depths)
     if len(rgbs) != len(depths):
         ap.error(f"{len(depths)} depth images but {len(rgbs)} RGB images")

@@ -73,6 +73,31 @@ class GraspPredictor:
                  protocol.crop_size or "shorter side", protocol.image_size, protocol.dataset, precision)
         return cls(module, variables, {**spec, "precision": precision, "precision_reason": reason}, protocol, **kwargs)
 
+    def matched_window(self, depth: Any, intrinsics: Any) -> int | None:
+        """The centred window (source px) that shows a sensor frame at the model's training pixel
+        scale: ``image_size × m_per_px × fx / z``, z the median valid depth of the frame's
+        central half (where the objects are); None for a model without a recorded scale
+        (model.json ``preprocess.m_per_px``: models trained on built-in data)."""
+        m_per_px = (self.spec.get("preprocess") or {}).get("m_per_px")
+        if m_per_px is None:
+            return None
+        if intrinsics is None:
+            raise ValueError("matched_window needs the camera's intrinsics (fx, fy, cx, cy)")
+        d = exported.check_depth(depth)[0]
+        h, w = d.shape
+        centre = d[h // 4:h - h // 4, w // 4:w - w // 4]
+        z = float(np.median(centre[np.isfinite(centre) & (centre > 0)]))
+        fx = float(exported.check_intrinsics(intrinsics, 1)[0, 0])
+        return max(1, int(round(self.protocol.image_size * float(m_per_px) * fx / z)))
+
+    def with_window(self, crop_size: int | None) -> GraspPredictor:
+        """The same model and settings with another source window (None: the shorter side)."""
+        import dataclasses
+
+        return GraspPredictor(self.module, self.variables, self.spec,
+                              dataclasses.replace(self.protocol, crop_size=crop_size),
+                              threshold=self.threshold, min_distance=self.min_distance)
+
     def _arrays_fn(self, variables: Any, depth: jax.Array, rgb: jax.Array | None, intr: jax.Array, *,
                    top_k: int, with_maps: bool = False) -> dict[str, jax.Array]:
         apply = lambda v, x: self.module.apply(v, x, train=False)
