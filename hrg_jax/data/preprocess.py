@@ -56,7 +56,7 @@ def level_depth(depth: Any, xp: Any = np) -> Any:
     h, w = d.shape[-2:]
     rows = xp.broadcast_to(((xp.arange(h, dtype=xp.float32) - (h - 1) / 2) / h)[:, None], (h, w)).reshape(-1)
     cols = xp.broadcast_to(((xp.arange(w, dtype=xp.float32) - (w - 1) / 2) / h)[None, :], (h, w)).reshape(-1)
-    terms = [rows * 0 + 1, cols, rows, cols * cols, cols * rows, rows * rows]
+    terms = [xp.ones_like(rows), cols, rows, cols * cols, cols * rows, rows * rows]
     basis = xp.stack([t - xp.mean(t) if i >= 3 else t for i, t in enumerate(terms)])  # [6, N], near-orthogonal
     y = d.reshape(-1) - xp.mean(d)
     keep = xp.ones(h * w, xp.float32)
@@ -122,12 +122,18 @@ def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = No
 REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3, "cornell_crops": 1.6e-3 * 321 / 224}
 
 
+def scale_window(image_size: int, m_per_px: float, source_m_per_px: float) -> int:
+    """The window (source px) that, resized to ``image_size``, shows a source of
+    ``source_m_per_px`` metres a pixel at a model's training scale of ``m_per_px``."""
+    return max(1, int(round(image_size * m_per_px / source_m_per_px)))
+
+
 def matched_crop_size(dataset: str, image_size: int, m_per_px: float | None) -> int | None:
     """The window of a real dataset whose pixel scale, resized to ``image_size``, matches a
     model trained at ``m_per_px`` (metres per input pixel); None where no scale is known."""
     if m_per_px is None or dataset not in REAL_M_PER_PX:
         return None
-    return int(round(image_size * m_per_px / REAL_M_PER_PX[dataset]))
+    return scale_window(image_size, m_per_px, REAL_M_PER_PX[dataset])
 
 
 def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = "center",

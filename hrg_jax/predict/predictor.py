@@ -1,6 +1,7 @@
 """GraspPredictor: a model directory -> ``predictor(depth, rgb, intrinsics, top_k)`` -> ranked grasps."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import shutil
@@ -13,7 +14,7 @@ import numpy as np
 
 from hrg_jax import grasp as hgrasp
 from hrg_jax import models
-from hrg_jax.data.preprocess import preprocess_spec
+from hrg_jax.data.preprocess import preprocess_spec, scale_window
 from hrg_jax.evaluate import load_model
 from hrg_jax.runtime import resolve_precision
 from hrg_jax.predict import core, exported
@@ -88,12 +89,10 @@ class GraspPredictor:
         centre = d[h // 4:h - h // 4, w // 4:w - w // 4]
         z = float(np.median(centre[np.isfinite(centre) & (centre > 0)]))
         fx = float(exported.check_intrinsics(intrinsics, 1)[0, 0])
-        return max(1, int(round(self.protocol.image_size * float(m_per_px) * fx / z)))
+        return scale_window(self.protocol.image_size, float(m_per_px), z / fx)  # z / fx: m a pixel at z
 
     def with_window(self, crop_size: int | None) -> GraspPredictor:
         """The same model and settings with another source window (None: the shorter side)."""
-        import dataclasses
-
         return GraspPredictor(self.module, self.variables, self.spec,
                               dataclasses.replace(self.protocol, crop_size=crop_size),
                               threshold=self.threshold, min_distance=self.min_distance)
