@@ -16,6 +16,16 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO_ROOT / ".cache" / "j
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+# Faster compiles for every program the tests compile (this process and the CLIs it starts):
+# LLVM at -O1 instead of -O2 and XLA:CPU's fast-compile preset. The same computation; last bits may
+# differ from the defaults (a two-process training run's logged losses did), so every program a
+# test compares must be compiled with these flags. Cold, alone on the 2-core EPYC: a one-step
+# hrgnet_tiny training run 36 -> 23 s at -O1, an MJX oracle rollout 69 -> 56 s and a closed
+# loop 82 -> 72 s with the preset beside -O1 (docs/PERFORMANCE.md, "Compile time of the tests").
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=1 --xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_COMPILE"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), TEST_XLA_FLAGS]))
+
 
 def shared_path(*parts: str) -> Path:
     """Path under ../shared/data, or skip the test with a clear reason when absent."""

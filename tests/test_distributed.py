@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import assert_bit_equal, exported_params
+from conftest import TEST_XLA_FLAGS, assert_bit_equal, exported_params
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 240  # any process of these tests: killed beyond this
@@ -44,7 +44,9 @@ def _free_port() -> int:
 def _env(**extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_") or k.startswith("JAX_COMPILATION")}
     env.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO / ".cache" / "jax"))
-    env["XLA_FLAGS"] = ""
+    # No virtual devices or convolution routing from this process; the tests' LLVM level always,
+    # so that every program a test compares is compiled alike.
+    env["XLA_FLAGS"] = " ".join(filter(None, [TEST_XLA_FLAGS, extra.pop("XLA_FLAGS", "")]))
     env.update(extra)
     return env
 
