@@ -119,7 +119,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
 
     def plan(obs: tuple, params: Any, net_vars: Any) -> tuple[C.Plan, jax.Array]:
         depth, cam_pos, cam_mat = obs
-        out = module.apply(net_vars, pcore.network_input(depth, None, protocol)[None], train=False)
+        out = module.apply(net_vars, network_input(depth, level_depth)[None], train=False)
         maps = {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
         dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
                            threshold=threshold, width_scale=width_scale)  # the predictor's decoder

@@ -273,7 +273,7 @@ def test_matched_window_from_depth_and_intrinsics(tmp_path: Path) -> None:
     pred = GraspPredictor.load(out)
     assert pred.protocol.image_size == 32 and pred.protocol.level and pred.protocol.crop_size is None
     flat = np.full((120, 160), 1.0, np.float32)
-    flat[:10] = 0.0  # holes do not count
+    flat[30:90, 40:110] = 0.0  # holes, most of the central half: they do not count
     assert pred.matched_window(flat, (625.0, 625.0, 80.0, 60.0)) == round(32 * 3.2e-3 * 625.0 / 1.0)  # 64
     assert pred.matched_window(flat * 2, (625.0, 625.0, 80.0, 60.0)) == 32  # twice as far: half the window
     with pytest.raises(ValueError, match="intrinsics"):
