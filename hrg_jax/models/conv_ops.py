@@ -135,10 +135,16 @@ def _xla_conv_fwd(x: Array, w: Array, stride: int, padding: Padding) -> tuple[Ar
 def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Array) -> tuple[Array, Array]:
     x, w = res
     kh, kw, cin, cout = w.shape
-    if cin <= NARROW_INPUT_CHANNELS:
+    xla_kernel_grad = (kh > 1 or kw > 1) and min(cin, cout) > NARROW_CHANNELS and eigen_convolutions_in_effect()
+    if xla_kernel_grad:
+        # XLA transposes x and g to channels-major for this gradient; as stored buffers each is
+        # one plain transpose, where XLA would fuse their producers (BatchNorm, ReLU, residual
+        # sums) into the transposing copy (docs/PERFORMANCE.md, item 12).
+        x, g = materialize(x), materialize(g)
+    elif cin <= NARROW_INPUT_CHANNELS:
         g = materialize(g)
     dx = _conv_input_grad(g, w, x, stride, padding)
-    if (kh > 1 or kw > 1) and min(cin, cout) > NARROW_CHANNELS and eigen_convolutions_in_effect():
+    if xla_kernel_grad:
         (dw,) = jax.linear_transpose(lambda w_: lax_conv(x, w_, stride, padding), w)(g)
         return dx, dw
     (pt, pb), (pl, pr) = padding
