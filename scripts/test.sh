@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite: creates or reuses .venv (Python >= 3.12), installs the test and
-# torch extras, runs pytest in two worker processes. README's Quick start and .ci/run both call this script.
+# torch extras, runs pytest in two worker processes. README's Quick start and .ci/run both
+# call this script.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/env.sh" test,torch
