@@ -89,6 +89,8 @@ _REALISM_ARMS = [
     Arm("no camera tilt", "hrgnet_tiny", config={"synthetic_tilt_max": 0.0}),
     Arm("no sensor noise", "hrgnet_tiny", config={"synthetic_depth": "perfect"}),
     Arm("primitives only", "hrgnet_tiny", config={"synthetic_kinds": "primitives"}),
+    # one choice added instead: the sim2real preset's Cornell-like objects (docs/DATA.md)
+    Arm("1-2 objects under 6 cm", "hrgnet_tiny", config={"synthetic_objects": 2, "synthetic_max_height_mm": 60.0}),
 ]
 
 # The paper's arms on real RGB (the Cornell crops), sized for 2 CPU cores. At 112 px, batch 16,

@@ -46,7 +46,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "level_depth": True,
         "eval_every": 4,
     },
-    # The stronger built-in recipe: HRG-Net W18-small, the same data at twice the scenes, longer.
+    # The stronger built-in recipe: HRG-Net W18-small on 6,000 scenes of the same cameras and
+    # labels, with Cornell's object statistics (docs/DATA.md "Fewer, flatter objects"): one or
+    # two objects a table, none taller than 6 cm where the kind allows, for longer.
     "sim2real": {
         "model": "hrgnet_w18_small",
         "image_size": 96,
@@ -59,6 +61,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "synthetic_size": 96,
         "synthetic_rgb": "raycast",
         **SIM2REAL_DATA,
+        "synthetic_objects": 2,
+        "synthetic_max_height_mm": 60.0,
         "level_depth": True,
         "eval_every": 5,
     },
@@ -138,6 +142,9 @@ class TrainConfig:
     # > 0: the smallest object height and thickness (mm), below the defaults' 24 mm boxes and 30 mm
     # rods: flat and thin objects (remotes, pens, glasses) as in Cornell (docs/DATA.md)
     synthetic_min_size_mm: float = 0.0
+    # > 0: objects taller than this (mm) are drawn again (SceneConfig.max_height): the flat
+    # objects of a real set such as Cornell's (docs/DATA.md); 0: the kinds' own heights
+    synthetic_max_height_mm: float = 0.0
     synthetic_depth: str = "noisy"  # noisy (the sensor model, docs/DATA.md) | perfect
     # m added to each side of a built-in label's opening (capped at the gripper's 8 cm): the
     # open fingers, not the contacts; human labels such as Cornell's are wider (docs/DATA.md)
@@ -199,6 +206,9 @@ class TrainConfig:
         if not (self.synthetic_min_size_mm == 0 or 10 <= self.synthetic_min_size_mm <= 30):
             raise ValueError(f"--synthetic-min-size-mm must be 0 (the defaults) or in [10, 30] mm (fingertips "
                              f"need 1 cm of object above the table), got {self.synthetic_min_size_mm}")
+        if self.synthetic_max_height_mm and not max(20.0, self.synthetic_min_size_mm) <= self.synthetic_max_height_mm <= 500:
+            raise ValueError(f"--synthetic-max-height-mm must be 0 (no limit) or in [20, 500] mm and at least "
+                             f"--synthetic-min-size-mm, got {self.synthetic_max_height_mm}")
         if not 0 <= self.synthetic_tilt_max < 80:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.level_depth and self.input == "rgb":

@@ -38,6 +38,8 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path, generate: bool = True) -> Pat
         size = 1e-3 * cfg.synthetic_min_size_mm
         sc = dataclasses.replace(sc, half_height=(size / 2, sc.half_height[1]), radius=(size / 2, sc.radius[1]),
                                  thickness=(size, sc.thickness[1]), irregular_height=(size, sc.irregular_height[1]))
+    if cfg.synthetic_max_height_mm > 0:
+        sc = dataclasses.replace(sc, max_height=1e-3 * cfg.synthetic_max_height_mm)
     if not generate:
         return synthetic.cache_path(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)
     return synthetic.ensure(root, cfg.synthetic_num, cfg.synthetic_seed, render, sc)

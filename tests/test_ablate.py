@@ -72,15 +72,17 @@ def test_realism_preset_varies_only_the_data() -> None:
     runs = ablate.run_configs(spec, Path("out"))
     assert len(runs) == len(spec.arms) * len(spec.seeds) and {c.model for _, c in runs} == {"hrgnet_tiny"}
     fields = ("synthetic_tilt_max", "synthetic_depth", "synthetic_kinds", "synthetic_scale_min_mm",
-              "synthetic_label_margin", "synthetic_min_size_mm", "level_depth")
+              "synthetic_label_margin", "synthetic_min_size_mm", "level_depth", "synthetic_objects",
+              "synthetic_max_height_mm")
     data = {a.label: tuple(getattr(c, f) for f in fields) for a, c in runs}
     quick = parse_args(["--preset", "quick"])
-    assert data["everything"] == tuple(getattr(quick, f) for f in fields) == (70.0, "noisy", "all", 1.5, 0.015, 10.0, True)
+    assert data["everything"] == tuple(getattr(quick, f) for f in fields) == (70.0, "noisy", "all", 1.5, 0.015, 10.0, True, 5, 0.0)
     changed = {label: [f for f, v, w in zip(fields, d, data["everything"]) if v != w] for label, d in data.items()}
     assert changed == {"everything": [], "raw depth (table not levelled)": ["level_depth"], "wide lenses near, tilt 0-60": ["synthetic_tilt_max", "synthetic_scale_min_mm"],
                        "labels 0.8 cm past the contacts": ["synthetic_label_margin"],
                        "objects from 2.4 cm": ["synthetic_min_size_mm"], "no camera tilt": ["synthetic_tilt_max"],
-                       "no sensor noise": ["synthetic_depth"], "primitives only": ["synthetic_kinds"]}
+                       "no sensor noise": ["synthetic_depth"], "primitives only": ["synthetic_kinds"],
+                       "1-2 objects under 6 cm": ["synthetic_objects", "synthetic_max_height_mm"]}
     budgets = {(c.epochs, c.image_size, c.batch_size, c.lr, c.synthetic_num, c.data_dir) for _, c in runs}
     assert len(budgets) == 1  # one cache root: each data arm gets its own set, keyed by its settings
     args = ablate.build_parser().parse_args(["--preset", "realism", "--out", "o", "--real", "cornell=c"])

@@ -172,7 +172,7 @@ def test_scale_mode_fixes_pixel_size_across_fields_of_view(tmp_path):
     import dataclasses
     import json
 
-    from hrg_jax.config import TrainConfig
+    from hrg_jax.config import PRESETS, TrainConfig
     from hrg_jax.pipeline import synthetic_dir
 
     rc = synthetic.RenderConfig(size=64, fovy_deg=(20.0, 70.0), scale=(0.003, 0.004))
@@ -197,6 +197,14 @@ def test_scale_mode_fixes_pixel_size_across_fields_of_view(tmp_path):
     scene = json.loads((synthetic_dir(thin, tmp_path) / "synthetic.json").read_text())["scene"]
     assert scene["half_height"] == [0.006, wconfig.SceneConfig.half_height[1]] and scene["radius"][0] == 0.006
     assert scene["thickness"][0] == scene["irregular_height"][0] == 0.012
+    flat = dataclasses.replace(cfg, synthetic_max_height_mm=30.0).validate()
+    assert json.loads((synthetic_dir(flat, tmp_path) / "synthetic.json").read_text())["scene"]["max_height"] == 0.03
+    # no limit: the key and the saved scene settings of sets made before the field existed
+    assert "max_height" not in synthetic.scene_settings(wconfig.SceneConfig())
+    quick = TrainConfig(**PRESETS["quick"]).validate()  # the main job's set, as cached since 2026-12-18
+    assert synthetic_dir(quick, tmp_path, generate=False).name == "synthetic_n2400_s0_px96_cf09c430"
+    with pytest.raises(ValueError, match="max-height"):
+        TrainConfig(synthetic_min_size_mm=25.0, synthetic_max_height_mm=20.0).validate()
     with pytest.raises(ValueError, match="min-size"):
         TrainConfig(synthetic_min_size_mm=5.0).validate()
     with pytest.raises(ValueError, match="scale"):

@@ -22,6 +22,23 @@ def test_sampling_is_seeded_and_within_config():
     assert min(counts) >= 1 and max(counts) <= 4 and len(set(counts)) > 1
 
 
+def test_max_height_redraws_tall_objects_and_leaves_the_default_stream_alone():
+    tall = [o.height for k in range(40) for o in scenes.sample_scene(np.random.default_rng([9, k])).objects]
+    cap = 0.06
+    assert np.mean(np.array(tall) > cap) > 0.3  # the default draws many objects above 6 cm
+    cfg = wconfig.SceneConfig(max_height=cap)
+    capped = [o for k in range(40) for o in scenes.sample_scene(np.random.default_rng([9, k]), cfg).objects]
+    over = [o.kind for o in capped if o.height > cap]
+    # only kinds that are seldom or never drawn under 6 cm (standing capsules, mugs) keep their lowest draw
+    assert set(over) <= {"mug", "capsule_standing"} and len(over) < 0.1 * len(capped)
+    assert np.median([o.height for o in capped]) < np.median(tall)
+    again = [o for k in range(40) for o in scenes.sample_scene(np.random.default_rng([9, k]), cfg).objects]
+    assert repr(again) == repr(capped)
+    # without the limit the scenes are those of a config that never had the field
+    assert repr(scenes.sample_scene(np.random.default_rng(4), wconfig.SceneConfig(max_height=0.0))) == \
+        repr(scenes.sample_scene(np.random.default_rng(4)))
+
+
 def test_mjcf_uses_only_mjx_collidable_geoms_with_materials():
     for i in range(12):
         sc = _scene(i)

@@ -250,7 +250,7 @@ def generate(out: str | Path, num: int, seed: int = 0, rc: RenderConfig = Render
     objs, grs, backends, scales = zip(*results) if results else ((), (), (), ())
     kept = [m for m, g in zip(scales, grs) if g]
     meta = {"format_version": FORMAT_VERSION, "num": num, "seed": seed, "render": render_settings(rc),
-            "scene": asdict(sc), "rgb_backend": sorted(set(backends)),
+            "scene": scene_settings(sc), "rgb_backend": sorted(set(backends)),
             "mean_objects": float(np.mean(objs)) if objs else 0.0,
             "mean_grasps": float(np.mean(grs)) if grs else 0.0,
             "skipped_without_grasps": int(sum(g == 0 for g in grs)),
@@ -271,10 +271,19 @@ def render_settings(rc: RenderConfig) -> dict:
     return settings
 
 
+def scene_settings(sc: SceneConfig) -> dict:
+    """The scene settings as saved and hashed; ``max_height`` only when set, so sets made before
+    it existed keep their cache key."""
+    settings = asdict(sc)
+    if not settings["max_height"]:
+        del settings["max_height"]
+    return settings
+
+
 def cache_path(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = RenderConfig(),
                sc: SceneConfig = SceneConfig()) -> Path:
     """Where the set with these settings is cached under ``cache_dir`` (made or not)."""
-    settings = json.dumps([render_settings(rc), asdict(sc)], sort_keys=True, default=list)
+    settings = json.dumps([render_settings(rc), scene_settings(sc)], sort_keys=True, default=list)
     key = f"synthetic_n{num}_s{seed}_px{rc.size}_{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
     return Path(cache_dir) / key
 
@@ -288,7 +297,7 @@ def ensure(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = Re
         m = json.loads(meta.read_text())
         same = lambda saved, settings: saved == json.loads(json.dumps(settings, default=list))  # noqa: E731
         if (m.get("format_version") == FORMAT_VERSION and m.get("num") == num and m.get("seed") == seed
-                and same(m.get("render"), render_settings(rc)) and same(m.get("scene"), asdict(sc))):
+                and same(m.get("render"), render_settings(rc)) and same(m.get("scene"), scene_settings(sc))):
             return path
         log.warning("%s was made with other settings: generating it again", path)
     log.info("generating %d synthetic images into %s", num, path)

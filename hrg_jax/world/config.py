@@ -16,7 +16,8 @@ PRIMITIVE_KINDS: tuple[str, ...] = ("box", "capsule_lying", "capsule_standing", 
 IRREGULAR_KINDS: tuple[str, ...] = ("blob", "rock", "rock_cluster", "extrusion", "mug", "bowl",
                                     "pan", "U")
 KINDS: tuple[str, ...] = PRIMITIVE_KINDS + IRREGULAR_KINDS  # every built-in kind (the default)
-MESH_KIND = "mesh"  # in SceneConfig.kinds: a random mesh of SceneConfig.mesh_dir
+MESH_KIND = "mesh"
+MAX_HEIGHT_DRAWS = 12  # draws of one object's dimensions under SceneConfig.max_height  # in SceneConfig.kinds: a random mesh of SceneConfig.mesh_dir
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,9 @@ class SceneConfig:
     kinds: tuple[str, ...] = KINDS
     kind_weights: tuple[float, ...] | None = None  # None: uniform over ``kinds``
     workspace_half: float = 0.12      # object centres in [-w, w]^2
+    # > 0: an object taller than this (m) is drawn again, up to MAX_HEIGHT_DRAWS times (then kept
+    # at the lowest drawn), so scenes match a real set's flat objects (docs/DATA.md); 0: no limit
+    max_height: float = 0.0
     min_gap: float = 0.004            # between bounding circles of two objects
     half_size: tuple[float, float] = (0.012, 0.06)   # box / L / T / wedge horizontal half sizes
     half_height: tuple[float, float] = (0.012, 0.05)

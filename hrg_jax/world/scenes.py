@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrg_jax.world import shapes
-from hrg_jax.world.config import IRREGULAR_KINDS, KINDS, MESH_KIND, PRIMITIVE_KINDS, TABLE_TOP_Z, SceneConfig, \
-    is_kind
+from hrg_jax.world.config import IRREGULAR_KINDS, KINDS, MAX_HEIGHT_DRAWS, MESH_KIND, PRIMITIVE_KINDS, \
+    TABLE_TOP_Z, SceneConfig, is_kind
 from hrg_jax.world.geometry import Part, footprint_radius
 from hrg_jax.world.primitives import make_primitive
 
@@ -84,6 +84,12 @@ def sample_scene(rng: np.random.Generator, config: SceneConfig = SceneConfig()) 
             names = shapes.library_names(c)
             kind = f"{MESH_KIND}:{names[int(rng.integers(len(names)))]}"
         size, parts, height = make_object(kind, rng, c)
+        for _draw in range(MAX_HEIGHT_DRAWS - 1 if c.max_height > 0 else 0):
+            if height <= c.max_height:
+                break
+            again = make_object(kind, rng, c)
+            if again[2] < height:  # a kind that cannot fit (a mug under 5 cm) keeps its lowest draw
+                size, parts, height = again
         radius = footprint_radius(parts)
         yaw = float(rng.uniform(-np.pi, np.pi))
         rgba = (*(float(v) for v in rng.uniform(0.08, 0.95, 3)), 1.0)
