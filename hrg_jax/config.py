@@ -110,7 +110,8 @@ class TrainConfig:
     eval_every: int = 1
     fold: int = 0  # Cornell, Cornell crops: which of the 5 folds is the validation fold
     # auto: the dataset's default (Cornell: image; Cornell crops: fixed, a 90/10 split by blocks
-    # of image ids); Cornell: image | object; Cornell crops: fixed | image (5 folds of id blocks).
+    # of image ids); Cornell: image | object; Cornell crops: fixed | image (5 folds of id blocks)
+    # | cv (5 folds of the fixed split's training blocks: recipes are chosen on these).
     split: str = "auto"
     depth: str = "perfect"  # Jacquard: perfect | stereo
     crop: str = "center"  # center | label_center (leaks label positions; flagged in results)
@@ -175,7 +176,7 @@ class TrainConfig:
     def validate(self) -> "TrainConfig":
         """Fail early, naming the bad value."""
         choices = {"dataset": ("synthetic", "jacquard", "cornell", "cornell_crops"), "input": ("d", "rgb", "rgbd"),
-                   "loss": ("mse", "smooth_l1"), "split": ("auto", "image", "object", "fixed"),
+                   "loss": ("mse", "smooth_l1"), "split": ("auto", "image", "object", "fixed", "cv"),
                    "augment": ("quarter_zoom", "affine"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
                    "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine"),

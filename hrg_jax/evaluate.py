@@ -21,7 +21,7 @@ import numpy as np
 from hrg_jax import models
 from hrg_jax.config import TrainConfig, load_config
 from hrg_jax.data import KINDS, SPLITS, resolve_split
-from hrg_jax.data.preprocess import matched_crop_size, preprocess_spec, protocol_crop_size
+from hrg_jax.data.preprocess import frame_record, matched_crop_size, preprocess_spec, protocol_crop_size
 from hrg_jax.failures import failure_rows
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.metrics import grasp_correct
@@ -223,10 +223,10 @@ def _eval_config(cfg: TrainConfig | None, spec: dict[str, Any], args: argparse.N
     if dataset != pre.get("dataset", base.dataset) and "crop_size" not in changes:
         # A model trained on other data (built-in): feed it real images at its own pixel scale.
         size = changes.get("image_size", base.image_size)
-        matched = matched_crop_size(dataset, size, pre.get("m_per_px"))
+        matched = matched_crop_size(dataset, size, pre.get("m_per_px"), frame_record(pre))
         if matched:
-            print(f"[evaluate] {dataset}: a {matched} px window resized to {size} px matches the model's "
-                  f"training scale ({1000 * pre['m_per_px']:.2f} mm/px); --crop-size overrides", flush=True)
+            print(f"[evaluate] {dataset}: a centred {matched} px window resized to {size} px matches the model's "
+                  f"training scale{_scale_note(pre)}; --crop-size overrides", flush=True)
             changes["crop_size"] = matched
     if args.cornell_split is not None:
         changes["split"] = args.cornell_split
@@ -235,6 +235,12 @@ def _eval_config(cfg: TrainConfig | None, spec: dict[str, Any], args: argparse.N
     if cfg is None and "dataset" not in changes:
         changes["dataset"] = "synthetic"
     return dataclasses.replace(base, **changes).validate()
+
+
+def _scale_note(pre: dict[str, Any]) -> str:
+    if pre.get("m_per_px"):
+        return f" ({1000 * pre['m_per_px']:.2f} mm/px)"
+    return " (the crops' window of a frame)" if frame_record(pre) else ""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -247,8 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--image-size", type=int, default=None)
     ap.add_argument("--fold", type=int, default=None)
-    ap.add_argument("--cornell-split", choices=("image", "object", "fixed"), default=None,
-                    help="Cornell: image | object folds; Cornell crops: fixed (90/10) | image (5 folds)")
+    ap.add_argument("--cornell-split", choices=("image", "object", "fixed", "cv"), default=None,
+                    help="Cornell: image | object folds; Cornell crops: fixed (90/10) | image (5 folds) | cv "
+                         "(5 folds of the fixed split's training blocks)")
     ap.add_argument("--depth", choices=("perfect", "stereo"), default=None)
     ap.add_argument("--crop", choices=("center", "label_center"), default=None,
                     help="center (default) or label_center, the public code's crop on the labels' mean "

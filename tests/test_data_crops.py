@@ -113,7 +113,7 @@ def test_bad_files_are_named_and_skipped(tmp_path: Path) -> None:
     assert len(parse_crop_rects(ann, skip_bad=True)) == 1
     with pytest.raises(ValueError, match="RGB images only"):
         build_dataset("cornell_crops", root, input_mode="rgbd", output_size=32)
-    with pytest.raises(ValueError, match="takes --split fixed or image"):
+    with pytest.raises(ValueError, match="takes --split fixed or image or cv"):
         build_dataset("cornell_crops", root, input_mode="rgb", output_size=32, split="object")
 
 
@@ -129,6 +129,25 @@ def test_splits_keep_id_blocks_together(real_crops: CornellCropsSource) -> None:
         seen.append(va)
     assert np.array_equal(np.sort(np.concatenate(seen)), np.arange(len(ids)))  # every crop in one fold
     assert not np.array_equal(crop_splits(ids, "image", 0, seed=3)[1], crop_splits(ids, "image", 0, seed=4)[1])
+
+
+def test_cv_folds_leave_the_held_out_blocks_out(real_crops: CornellCropsSource) -> None:
+    # Recipes are chosen on the cv folds: they partition the fixed split's training side by id
+    # blocks, never touch its held-out blocks, and do not move with a training seed.
+    ids = real_crops.ids
+    fixed_train, fixed_val = crop_splits(ids)
+    seen = []
+    for fold in range(5):
+        tr, va = crop_splits(ids, "cv", fold, seed=fold + 7)
+        assert set(ids[tr] // 10).isdisjoint(ids[va] // 10)
+        assert np.intersect1d(np.r_[tr, va], fixed_val).size == 0
+        assert np.array_equal(np.sort(np.r_[tr, va]), fixed_train)
+        assert np.array_equal(va, crop_splits(ids, "cv", fold, seed=0)[1])  # the seed does not move them
+        assert 0.15 < len(va) / len(fixed_train) < 0.25
+        seen.append(va)
+    assert np.array_equal(np.sort(np.concatenate(seen)), fixed_train)  # every training crop in one fold
+    with pytest.raises(ValueError, match="'fixed', 'image' or 'cv'"):
+        crop_splits(ids, "object")
 
 
 def test_affine_augmentation_moves_labels_with_the_pixels() -> None:
@@ -184,8 +203,12 @@ def test_preset_and_tiny_train_evaluate_cli(tmp_path: Path) -> None:
                     "--num-workers", "0"], check=True, cwd=REPO_ROOT, capture_output=True, env=env)
     spec = json.loads((work / "model.json").read_text())
     assert spec["width_scale"] == 75.0  # the preset's, recorded for decoding
-    assert spec["preprocess"] == {"dataset": "cornell_crops", "input": "rgb", "image_size": 32, "crop": "center",
-                                  "crop_size": None}
+    pre = spec["preprocess"]
+    assert {k: pre[k] for k in ("dataset", "input", "image_size", "crop", "crop_size")} == {
+        "dataset": "cornell_crops", "input": "rgb", "image_size": 32, "crop": "center", "crop_size": None}
+    # the crops' pixel scale: a 224 px crop is a 321 px window of a 480x640 Cornell frame
+    assert pre["frame"] == {"dataset": "cornell", "shape": [480, 640], "window": 321}
+    assert pre["m_per_px"] == pytest.approx(1.6e-3 * 321 / 32)
     other = _crops(tmp_path / "other", [500, 501, 502])
     out = subprocess.run([sys.executable, "evaluate.py", str(work), "--dataset", "cornell_crops", "--data-dir",
                           str(other), "--split", "all", "--out", str(tmp_path / "ev")], check=True, cwd=REPO_ROOT,
@@ -193,3 +216,11 @@ def test_preset_and_tiny_train_evaluate_cli(tmp_path: Path) -> None:
     res = json.loads((tmp_path / "ev" / "results.json").read_text())
     assert res["n_images"] == 3 and res["dataset"] == "cornell_crops" and res["cornell_split"] == "fixed"
     assert "accuracy" in out.stdout
+    # Full Cornell frames with evaluate.py's defaults: the centred window at the crops' scale.
+    frames = shared_path("cornell_samples")
+    out = subprocess.run([sys.executable, "evaluate.py", str(work), "--dataset", "cornell", "--data-dir",
+                          str(frames), "--split", "all", "--out", str(tmp_path / "frames")], check=True,
+                         cwd=REPO_ROOT, capture_output=True, text=True, env=env)
+    res = json.loads((tmp_path / "frames" / "results.json").read_text())
+    assert res["n_images"] == 20 and res["crop_size"] == 321 and res["image_size"] == 32
+    assert "centred 321 px window" in out.stdout

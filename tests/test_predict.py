@@ -287,3 +287,34 @@ def test_matched_window_from_depth_and_intrinsics(tmp_path: Path) -> None:
     assert 50 <= rep["crop_size"] <= 80 and rep["image_size"] == 32
     with pytest.raises(SystemExit):
         cli_main([str(out), "--depth", str(cornell), "--match-scale", "--out", str(tmp_path / "x.json")])
+
+
+def test_crops_model_predicts_full_cornell_frames_at_the_crops_scale(tmp_path: Path) -> None:
+    """A model trained on the Cornell crops, given a 480x640 Cornell frame, looks at the centred
+    321 px window (the crops' scale): by default in the API, the CLI and the exported program;
+    a chosen window and other shapes keep theirs."""
+    from hrg_jax.data.preprocess import preprocess_spec
+
+    module = models.get("ggcnn", input_channels=3)
+    variables = module.init(jax.random.key(0), jnp.zeros((1, 32, 32, 3)), train=False)
+    out = models.save(tmp_path / "m", "ggcnn", 3, variables, input_mode="rgb",
+                      extra={"preprocess": preprocess_spec("cornell_crops", "rgb", 32)})
+    pred = GraspPredictor.load(out, threshold=0.0)
+    assert pred.protocol.crop_size is None  # a crop: the whole image
+    assert pred.for_shape((480, 640)).protocol.crop_size == 321
+    assert pred.for_shape((224, 224)) is pred and pred.frame_window((224, 224)) is None
+    frame = read_rgb(_shared("cornell_samples", "01", "pcd0100r.png"))
+    window = pred.for_shape(frame.shape).arrays(None, frame, top_k=1)
+    assert np.array_equal(pred.arrays(None, frame, top_k=1)["rects"], window["rects"])
+    whole = pred.with_window(None).arrays(None, frame, top_k=1)
+    assert not np.array_equal(whole["rects"], window["rects"])
+    fixed = GraspPredictor.load(out, crop_size=200, threshold=0.0)
+    assert fixed.for_shape((480, 640)) is fixed and fixed.protocol.crop_size == 200
+    rep = cli_main([str(out), "--rgb", str(_shared("cornell_samples", "01", "pcd0100r.png")), "--threshold", "0",
+                    "--out", str(tmp_path / "g.json")])
+    assert rep["crop_size"] == 321
+    rep = cli_main([str(out), "--rgb", str(_shared("cornell_samples", "01", "pcd0100r.png")), "--crop-size", "0",
+                    "--out", str(tmp_path / "g0.json")])
+    assert rep["crop_size"] is None
+    pred.export(tmp_path / "exp", (480, 640), top_k=1)
+    assert json.loads((tmp_path / "exp" / "meta.json").read_text())["preprocess"]["crop_size"] == 321

@@ -26,6 +26,7 @@ from hrg_jax.grasp import wrap_angle
 _NAME = re.compile(r"^pcd(\d+)r_preprocessed_(\d+)\.txt$")
 BLOCK = 10          # consecutive image ids per split block
 VAL_BLOCK = 4       # the fixed 90/10 split holds out blocks NN40-NN49 (block % 10 == VAL_BLOCK)
+CV_STREAM = 2027   # the cv folds' own draw, independent of any run's seed
 N_CLASSES = 19      # angle bins of 10 degrees: cls 1 = -90, cls 10 = 0, cls 19 = +90 degrees
 
 
@@ -103,17 +104,26 @@ def crop_splits(ids: np.ndarray, split: str = "fixed", fold: int = 0, n_folds: i
 
     ``fixed``: the 90/10 default, blocks NN40-NN49 held out (one block in ten, spread over the
     whole id range, each next to one of the set's withheld blocks NN50-NN59). ``image``: the
-    blocks shuffled by ``seed`` into ``n_folds`` folds, fold ``fold`` held out.
+    blocks shuffled by ``seed`` into ``n_folds`` folds, fold ``fold`` held out. ``cv``: the
+    folds recipes are chosen on: the blocks of the fixed split's training side, shuffled
+    into ``n_folds`` folds by a draw of its own (the same folds for every training seed); the
+    fixed held-out blocks are on neither side, so a figure on them stays unchosen.
     """
     ids = np.asarray(ids, np.int64)
     blocks = ids // BLOCK
+    idx = np.arange(len(ids))
     if split == "fixed":
         val = blocks % 10 == VAL_BLOCK
     elif split == "image":
         uniq = np.unique(blocks)
         folds = np.array_split(np.random.default_rng([seed, 11]).permutation(len(uniq)), n_folds)
         val = np.isin(blocks, uniq[folds[fold]])
+    elif split == "cv":
+        usable = blocks % 10 != VAL_BLOCK
+        uniq = np.unique(blocks[usable])
+        folds = np.array_split(np.random.default_rng([CV_STREAM, 11]).permutation(len(uniq)), n_folds)
+        val = np.isin(blocks, uniq[folds[fold]])
+        return idx[usable & ~val], idx[val]
     else:
-        raise ValueError(f"Cornell crops split must be 'fixed' or 'image', got {split!r}")
-    idx = np.arange(len(ids))
+        raise ValueError(f"Cornell crops split must be 'fixed', 'image' or 'cv', got {split!r}")
     return idx[~val], idx[val]

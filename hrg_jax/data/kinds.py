@@ -6,7 +6,8 @@ from __future__ import annotations
 # 90/10 split by object folder and take none of these.
 SPLITS: dict[str, tuple[str, ...]] = {
     "cornell": ("image", "object"),        # 5 folds, seeded: shuffled images or whole objects
-    "cornell_crops": ("fixed", "image"),   # blocks of consecutive image ids: 90/10, or 5 folds
+    # blocks of consecutive image ids: 90/10, 5 folds of all, or 5 folds of the 90 (recipe choice)
+    "cornell_crops": ("fixed", "image", "cv"),
 }
 RGB_ONLY: frozenset[str] = frozenset({"cornell_crops"})  # no depth images in the dataset
 

@@ -113,13 +113,21 @@ def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = No
     return int(image_size) if dataset == "cornell" else None  # Cornell crops: the whole crop
 
 
+# The Cornell crops are windows of full Cornell frames (docs/DATA.md "Cornell RGB crops"): the
+# preprocessing takes the frame's centre, rotates and shifts it, and resizes a 321 px window to
+# the crop's 224 px. A model trained on crops sees a full frame at its own scale through a
+# centred window of that many frame pixels (the full-frame protocol of paper §IV-C).
+CROP_PX = 224
+CROP_FRAME = {"dataset": "cornell", "shape": [480, 640], "window": 321}
+
+
 # Pixel scales of the real datasets at their objects (m per native pixel), so a model trained on
 # other data (built-in) sees real images at its own scale; estimates, docs/DATA.md says how:
 # Cornell: a plane fitted to the real range images gives a 625-657 px focal length, and the
 # grasp centres lie about 1.0 m from the camera. Jacquard: the jaw sizes of the sample labels
 # cluster at 12.7 px x (1, 2, 3, 4, 6); the 1 cm unit is an assumption (docs/DATA.md).
 # Cornell crops: a 321 px window of a Cornell frame resized to 224 px (docs/DATA.md).
-REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3, "cornell_crops": 1.6e-3 * 321 / 224}
+REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3, "cornell_crops": 1.6e-3 * CROP_FRAME["window"] / CROP_PX}
 
 
 def scale_window(image_size: int, m_per_px: float, source_m_per_px: float) -> int:
@@ -128,12 +136,35 @@ def scale_window(image_size: int, m_per_px: float, source_m_per_px: float) -> in
     return max(1, int(round(image_size * m_per_px / source_m_per_px)))
 
 
-def matched_crop_size(dataset: str, image_size: int, m_per_px: float | None) -> int | None:
+def matched_crop_size(dataset: str, image_size: int, m_per_px: float | None,
+                      frame: dict | None = None) -> int | None:
     """The window of a real dataset whose pixel scale, resized to ``image_size``, matches a
-    model trained at ``m_per_px`` (metres per input pixel); None where no scale is known."""
+    model trained at ``m_per_px`` (metres per input pixel); None where no scale is known.
+    ``frame`` (model.json ``preprocess.frame``): the exact window of that dataset's frames
+    (a model trained on the Cornell crops, shown Cornell frames), which wins over the scale."""
+    if frame is not None and frame.get("dataset") == dataset:
+        return int(frame["window"])
     if m_per_px is None or dataset not in REAL_M_PER_PX:
         return None
     return scale_window(image_size, m_per_px, REAL_M_PER_PX[dataset])
+
+
+def crops_frame(image_size: int, crop_size: int | None = None) -> tuple[dict, float]:
+    """(the frame record, metres per input pixel) of a model trained on the Cornell crops whose
+    input is a ``crop_size`` window of the crop (None: the whole 224 px crop) resized to
+    ``image_size``: the centred window of a Cornell frame that shows the same pixel scale."""
+    window = crop_size or CROP_PX
+    frame = {**CROP_FRAME, "window": int(round(CROP_FRAME["window"] * window / CROP_PX))}
+    return frame, REAL_M_PER_PX["cornell_crops"] * window / image_size
+
+
+def frame_record(pre: dict | None) -> dict | None:
+    """The full-frame window of a model's ``preprocess`` record: its ``frame``, or for a
+    Cornell-crops model exported before the record existed, the one its input implies."""
+    pre = pre or {}
+    if pre.get("frame") is not None or pre.get("dataset") != "cornell_crops":
+        return pre.get("frame")
+    return crops_frame(int(pre["image_size"]), pre.get("crop_size"))[0]
 
 
 def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = "center",
@@ -141,11 +172,15 @@ def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = 
                     level: bool = False) -> dict:
     """What a model's inputs were made with, recorded in model.json as ``preprocess``, so that
     evaluation and prediction on a new image apply the same window, scale and channels.
-    ``m_per_px``: the training images' median metres per input pixel, when known (built-in data).
+    ``m_per_px``: the training images' median metres per input pixel, when known (built-in data;
+    the Cornell crops: from Cornell's estimated scale, with ``frame``, the full-frame window
+    that shows a Cornell frame at the crops' scale).
     ``level``: the depth had its table plane removed (``level_depth``), recorded as
     ``level_depth: true``; absent means not (every model before the option)."""
     spec = {"dataset": dataset, "input": input_mode, "image_size": int(image_size), "crop": crop,
             "crop_size": protocol_crop_size(dataset, image_size, crop_size)}
+    if dataset == "cornell_crops" and m_per_px is None:
+        spec["frame"], m_per_px = crops_frame(image_size, crop_size or None)
     if m_per_px is not None:
         spec["m_per_px"] = float(m_per_px)
     if level:

@@ -179,17 +179,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     rgbs = rgbs or [None] * len(depths)
     if len(rgbs) != len(depths):
         ap.error(f"{len(depths)} depth images but {len(rgbs)} RGB images")
+    first_shape = None
+    if depths and depths[0] is not None:
+        first_shape = read_image(depths[0], "depth", args.depth_scale).shape
+    elif rgbs and rgbs[0] is not None:
+        first_shape = read_image(rgbs[0], "rgb").shape[:2]
+    if first_shape is not None and pred.for_shape(first_shape) is not pred:
+        pred = pred.for_shape(first_shape)  # a frame of the camera the training crops were cut from
+        log.info("a %dx%d frame of the training images' camera: its centred %d px window resized to %d px "
+                 "shows it at the training scale; --crop-size overrides", first_shape[0], first_shape[1],
+                 pred.protocol.crop_size, pred.protocol.image_size)
     report: dict[str, Any] = {"model": str(args.model), "model_name": pred.spec["model"],
                               "input": pred.protocol.input, "image_size": pred.protocol.image_size,
                               "crop_size": pred.protocol.crop_size, "threshold": kw.get("threshold", THRESHOLD),
                               "camera_frame": "OpenCV: x right, y down, z forward (metres)",
                               "intrinsics": dict(zip(("fx", "fy", "cx", "cy"), intr)) if intr else None,
                               "images": []}
-    first_shape = None
-    if depths and depths[0] is not None:
-        first_shape = read_image(depths[0], "depth", args.depth_scale).shape
-    elif rgbs:
-        first_shape = read_image(rgbs[0], "rgb").shape[:2]
     if not predicting:  # the images only give the exported program's shape
         depths, rgbs = [], []
     folder = (args.depth or args.rgb) is not None and (args.depth or args.rgb).is_dir()

@@ -14,7 +14,7 @@ import numpy as np
 
 from hrg_jax import grasp as hgrasp
 from hrg_jax import models
-from hrg_jax.data.preprocess import preprocess_spec, scale_window
+from hrg_jax.data.preprocess import frame_record, preprocess_spec, scale_window
 from hrg_jax.evaluate import load_model
 from hrg_jax.runtime import resolve_precision
 from hrg_jax.predict import core, exported
@@ -50,9 +50,14 @@ class GraspPredictor:
     """Raw sensor images in, ranked grasps out (pixels of the input image and camera frame)."""
 
     def __init__(self, module: Any, variables: Any, spec: dict[str, Any], protocol: core.Protocol, *,
-                 threshold: float = hgrasp.THRESHOLD, min_distance: int | None = None) -> None:
+                 threshold: float = hgrasp.THRESHOLD, min_distance: int | None = None,
+                 frame_windows: bool = True) -> None:
         self.module, self.variables, self.spec, self.protocol = module, variables, dict(spec), protocol
         self.threshold, self.min_distance = float(threshold), min_distance
+        # frames of the training images' camera get their recorded window (``for_shape``) unless
+        # a window was chosen by hand
+        self.frame_windows = bool(frame_windows)
+        self._by_shape: dict[tuple[int, int], GraspPredictor] = {}
         self.width_scale = float(spec.get("width_scale", hgrasp.WIDTH_SCALE))
         self._run = jax.jit(self._arrays_fn, static_argnames=("top_k", "with_maps"))
 
@@ -72,7 +77,8 @@ class GraspPredictor:
         module, variables = models.inference_model(spec, module, variables, precision, protocol.image_size)
         log.info("predictor %s: %s input, window %s px -> %d px (%s protocol), %s", spec["model"], protocol.input,
                  protocol.crop_size or "shorter side", protocol.image_size, protocol.dataset, precision)
-        return cls(module, variables, {**spec, "precision": precision, "precision_reason": reason}, protocol, **kwargs)
+        return cls(module, variables, {**spec, "precision": precision, "precision_reason": reason}, protocol,
+                   frame_windows=crop_size is None, **kwargs)
 
     def matched_window(self, depth: Any, intrinsics: Any) -> int | None:
         """The centred window (source px) that shows a sensor frame at the model's training pixel
@@ -91,11 +97,32 @@ class GraspPredictor:
         fx = float(exported.check_intrinsics(intrinsics, 1)[0, 0])
         return scale_window(self.protocol.image_size, float(m_per_px), z / fx)  # z / fx: m a pixel at z
 
+    def frame_window(self, shape: tuple[int, ...]) -> int | None:
+        """The centred window (source px) for images of ``shape`` (H, W) when they are frames of
+        the camera the model's training images were cut from (model.json ``preprocess.frame``:
+        a model trained on the Cornell crops, shown a 480x640 Cornell frame: 321 px); else None."""
+        frame = frame_record(self.spec.get("preprocess"))
+        if frame is None or tuple(int(v) for v in shape[:2]) != tuple(frame["shape"]):
+            return None
+        return int(frame["window"])
+
+    def for_shape(self, shape: tuple[int, ...]) -> GraspPredictor:
+        """The predictor for images of ``shape``: on frames of the training images' camera (see
+        ``frame_window``) the same model through the window that shows them at the training
+        scale, else this one."""
+        key = tuple(int(v) for v in shape[:2])
+        if not self.frame_windows:
+            return self
+        if key not in self._by_shape:
+            window = self.frame_window(key)
+            self._by_shape[key] = self if window in (None, self.protocol.crop_size) else self.with_window(window)
+        return self._by_shape[key]
+
     def with_window(self, crop_size: int | None) -> GraspPredictor:
         """The same model and settings with another source window (None: the shorter side)."""
         return GraspPredictor(self.module, self.variables, self.spec,
                               dataclasses.replace(self.protocol, crop_size=crop_size),
-                              threshold=self.threshold, min_distance=self.min_distance)
+                              threshold=self.threshold, min_distance=self.min_distance, frame_windows=False)
 
     def _arrays_fn(self, variables: Any, depth: jax.Array, rgb: jax.Array | None, intr: jax.Array, *,
                    top_k: int, with_maps: bool = False) -> dict[str, jax.Array]:
@@ -125,6 +152,9 @@ class GraspPredictor:
         if int(top_k) < 1:
             raise ValueError(f"top_k must be >= 1, got {top_k}")
         d, c, k = self.check_inputs(depth, rgb, intrinsics)
+        chosen = self.for_shape(d.shape[1:])
+        if chosen is not self:
+            return chosen.arrays(depth, rgb, intrinsics, top_k, with_maps)
         out = self._run(self.variables, d, c, k, top_k=int(top_k), with_maps=with_maps)
         return {n: np.asarray(v) for n, v in out.items()}
 
@@ -144,6 +174,8 @@ class GraspPredictor:
         from jax import export
 
         h, w = (int(v) for v in shape)
+        if self.for_shape((h, w)) is not self:  # the frame window of this sensor shape
+            return self.for_shape((h, w)).export(directory, (h, w), top_k=top_k, batch=batch, platforms=platforms)
         b = export.symbolic_shape("b")[0] if batch is None else int(batch)
         variables = self.variables
         needs_rgb = self.protocol.needs_rgb

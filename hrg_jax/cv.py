@@ -1,0 +1,174 @@
+"""Choose a recipe on folds: one training recipe on the 5 ``cv`` folds of the Cornell crops.
+
+    python -m hrg_jax.cv --out runs/cv/cornell_rgb --preset cornell_rgb --data-dir ../shared/data/cornell_crops
+    python -m hrg_jax.cv --out runs/cv/w18_224 --preset cornell_rgb --data-dir DIR --image-size 224 --width-scale 150
+    python -m hrg_jax.cv --out runs/cv/cornell_rgb --folds 0 1 --real cornell=../shared/data/cornell_samples ...
+
+Every flag but ``--out``, ``--folds`` and ``--real`` is train.py's: the recipe. Fold K trains in
+``OUT/fold{K}`` with ``--split cv --fold K`` (the fixed split's training blocks, 5 folds by
+blocks of image ids; the fixed held-out blocks are on neither side, so recipes chosen here leave
+the held-out figure unchosen), is scored on its validation fold with the exact metric, and
+``OUT/cv.md`` / ``OUT/cv.json`` give every fold and the mean ± std. An interrupted run resumes
+where it stopped; a finished fold is not trained again; a different recipe in the same OUT is
+refused (the recipe, with the convolution routing that changes its bits, is kept in
+``OUT/recipe.json``).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from hrg_jax.config import TrainConfig, parse_args as parse_train_args
+from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
+from hrg_jax.runtime import eigen_convolutions_in_effect
+from hrg_jax.train import train
+
+N_FOLDS = 5
+_PER_FOLD = ("split", "fold", "workdir")  # what differs between the folds of one recipe
+
+
+def fold_configs(recipe: TrainConfig, out: Path, folds: list[int]) -> list[TrainConfig]:
+    """One TrainConfig per fold: the recipe on ``--split cv --fold K`` in ``OUT/fold{K}``."""
+    if recipe.dataset != "cornell_crops":
+        raise ValueError(f"hrg_jax.cv chooses recipes on the Cornell crops' cv folds: give --dataset "
+                         f"cornell_crops (or --preset cornell_rgb), got --dataset {recipe.dataset}")
+    bad = [k for k in folds if not 0 <= k < N_FOLDS]
+    if bad:
+        raise ValueError(f"--folds {bad}: folds are 0..{N_FOLDS - 1}")
+    return [dataclasses.replace(recipe, split="cv", fold=k, workdir=str(out / f"fold{k}")).validate() for k in folds]
+
+
+def recipe_record(recipe: TrainConfig) -> dict[str, Any]:
+    """What makes a fold's bits: the recipe without its per-fold fields, and the convolution
+    library XLA uses on this CPU (docs/PERFORMANCE.md)."""
+    fields = {k: v for k, v in dataclasses.asdict(recipe).items() if k not in _PER_FOLD}
+    return {"recipe": fields, "eigen_convolutions": eigen_convolutions_in_effect()}
+
+
+def check_recipe(out: Path, record: dict[str, Any]) -> None:
+    """Write OUT/recipe.json, or refuse an OUT made with another recipe (folds would mix)."""
+    path = out / "recipe.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        old_fields = {**dataclasses.asdict(TrainConfig()), **old["recipe"]}
+        new_fields = {**dataclasses.asdict(TrainConfig()), **record["recipe"]}
+        free = {"eval_every", "keep", "checkpoint_every", "num_workers", "preset"}
+        diff = sorted(k for k in set(old_fields) | set(new_fields) if k not in free | set(_PER_FOLD)
+                      and old_fields.get(k) != new_fields.get(k))
+        if old.get("eigen_convolutions") != record["eigen_convolutions"]:
+            diff.append("eigen_convolutions")
+        if diff:
+            raise ValueError(f"{path}: {out} holds folds of another recipe ({', '.join(diff)} differ); "
+                             "give a new --out")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+
+
+def run_fold(cfg: TrainConfig, real: dict[str, str], quiet: bool = False) -> dict[str, Any]:
+    """Train (or resume) one fold, score it on its validation fold and on each real folder."""
+    workdir = Path(cfg.workdir)
+    results = workdir / "results.json"
+    timing = workdir / "cv_wall.json"
+    if not results.is_file():
+        t0 = time.perf_counter()
+        res = train(cfg, quiet=quiet)
+        if res.interrupted:
+            raise SystemExit("[cv] interrupted; rerun the same command to continue")
+        wall = time.perf_counter() - t0
+        before = json.loads(timing.read_text())["train_s"] if timing.is_file() else 0.0
+        timing.write_text(json.dumps({"train_s": before + wall}) + "\n")  # a resumed fold adds up
+        evaluate_run(evaluate_parser().parse_args([str(workdir), "--split", "val", "--top-n", str(cfg.top_n),
+                                                   "--batch-size", str(cfg.batch_size)]))
+    row = json.loads(results.read_text())
+    out = {"fold": cfg.fold, "accuracy": row["accuracy"], "accuracy_topn": row["accuracy_topn"],
+           "n_images": row["n_images"], "train_s": json.loads(timing.read_text())["train_s"] if timing.is_file()
+           else None, "workdir": str(workdir)}
+    for name, folder in real.items():
+        real_out = workdir / f"real_{name}"
+        if not (real_out / "results.json").is_file():
+            evaluate_run(evaluate_parser().parse_args([str(workdir), "--dataset", name, "--data-dir", folder,
+                                                       "--split", "all", "--out", str(real_out)]))
+        r = json.loads((real_out / "results.json").read_text())
+        out[f"real_{name}"] = r["accuracy"]
+        out[f"real_{name}_n"] = r["n_images"]
+    return out
+
+
+def summarise(rows: list[dict[str, Any]], record: dict[str, Any], command: str, out: Path) -> dict[str, Any]:
+    """cv.json and cv.md: each fold and the mean ± std over folds (std over folds, n - 1)."""
+    def stats(key: str) -> dict[str, float]:
+        vals = [r[key] for r in rows]
+        return {"mean": statistics.fmean(vals), "std": statistics.stdev(vals) if len(vals) > 1 else 0.0}
+
+    keys = ["accuracy", "accuracy_topn"] + sorted(k for k in rows[0] if k.startswith("real_") and not k.endswith("_n"))
+    summary = {"command": command, "n_folds": len(rows), **{k: stats(k) for k in keys}, "folds": rows, **record}
+    (out / "cv.json").write_text(json.dumps(summary, indent=2) + "\n")
+    head = ["fold", "validation crops", "top-1", "top-5"] + [k.replace("_", " ") for k in keys[2:]] + ["train (min)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
+    for r in rows:
+        cells = [str(r["fold"]), str(r["n_images"]), f"{100 * r['accuracy']:.1f}%", f"{100 * r['accuracy_topn']:.1f}%"]
+        cells += [f"{round(r[k] * r[k + '_n'])}/{r[k + '_n']}" for k in keys[2:]]
+        cells.append(f"{r['train_s'] / 60:.1f}" if r["train_s"] else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    mean = ["mean ± std", str(sum(r["n_images"] for r in rows))]
+    mean += [f"{100 * summary[k]['mean']:.1f} ± {100 * summary[k]['std']:.1f}%" for k in keys]
+    mean.append(f"{sum(r['train_s'] or 0 for r in rows) / 60:.0f} in all")
+    lines.append("| " + " | ".join(mean) + " |")
+    (out / "cv.md").write_text(f"# Cross-validation: {len(rows)} cv folds of the Cornell crops\n\n`{command}`\n\n"
+                               + "\n".join(lines) + "\n\nTop-1 and top-5 of each fold's final model on its "
+                               "validation fold (blocks of 10 image ids), exact metric; the fixed held-out "
+                               "blocks are in no fold.\n")
+    return summary
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """hrg_jax.cv's own flags; the rest are train.py's."""
+    ap = argparse.ArgumentParser(allow_abbrev=False, description="A training recipe on the cv folds of the Cornell crops "
+                                             "(other flags: train.py's).")
+    ap.add_argument("--out", required=True, type=Path, help="folder of the folds and their table")
+    ap.add_argument("--folds", nargs="+", type=int, default=list(range(N_FOLDS)), help="which folds (default all)")
+    ap.add_argument("--real", action="append", default=[], metavar="NAME=DIR",
+                    help="also score each fold's model on a real folder with evaluate.py's defaults, "
+                         "e.g. --real cornell=../shared/data/cornell_samples (full frames)")
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """CLI entry point."""
+    argv = sys.argv[1:] if argv is None else argv
+    args, rest = build_parser().parse_known_args(argv)
+    for flag in ("--split", "--fold", "--workdir"):
+        if any(a == flag or a.startswith(flag + "=") for a in rest):
+            raise SystemExit(f"[cv] {flag} is set per fold by hrg_jax.cv; leave it out")
+    real = {}
+    for item in args.real:
+        name, sep, folder = item.partition("=")
+        if not sep or name not in ("cornell", "cornell_crops", "jacquard"):
+            raise SystemExit(f"--real {item!r}: expected cornell=DIR, cornell_crops=DIR or jacquard=DIR")
+        real[name] = folder
+    recipe = parse_train_args(rest)
+    configs = fold_configs(recipe, args.out, args.folds)
+    record = recipe_record(recipe)
+    check_recipe(args.out, record)
+    rows = []
+    for cfg in configs:
+        if not args.quiet:
+            print(f"[cv] fold {cfg.fold} in {cfg.workdir}", flush=True)
+        rows.append(run_fold(cfg, real, args.quiet))
+    command = "python -m hrg_jax.cv " + " ".join(shlex.quote(a) for a in argv)
+    summary = summarise(rows, record, command, args.out)
+    print((args.out / "cv.md").read_text(), flush=True)
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""hrg_jax.cv: a recipe on the cv folds of the Cornell crops, resumable, one table, no mixing."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hrg_jax import cv
+from hrg_jax.config import parse_args
+from hrg_jax.data.base import write_rgb
+
+
+def _crops(root: Path, ids: list[int], size: int = 32) -> Path:
+    """A folder in the crops layout: one crop per id, two rectangles each."""
+    (root / "Images").mkdir(parents=True, exist_ok=True)
+    (root / "Annotations").mkdir(exist_ok=True)
+    rng = np.random.default_rng(0)
+    for i in ids:
+        name = f"pcd{i:04d}r_preprocessed_1"
+        write_rgb(root / "Images" / f"{name}.png", rng.integers(0, 255, (size, size, 3)).astype(np.uint8))
+        (root / "Annotations" / f"{name}.txt").write_text("10 8 12 20 18\n13 10 10 22 16\n")
+    return root
+
+
+def test_fold_configs_and_recipe_guard(tmp_path: Path) -> None:
+    recipe = parse_args(["--preset", "cornell_rgb", "--data-dir", "D"])
+    cfgs = cv.fold_configs(recipe, tmp_path, [0, 3])
+    assert [(c.split, c.fold, Path(c.workdir).name) for c in cfgs] == [("cv", 0, "fold0"), ("cv", 3, "fold3")]
+    assert all(c.lr == recipe.lr and c.epochs == recipe.epochs for c in cfgs)
+    with pytest.raises(ValueError, match="folds are 0..4"):
+        cv.fold_configs(recipe, tmp_path, [5])
+    with pytest.raises(ValueError, match="cornell_crops"):
+        cv.fold_configs(parse_args(["--preset", "quick"]), tmp_path, [0])
+    cv.check_recipe(tmp_path, cv.recipe_record(recipe))
+    cv.check_recipe(tmp_path, cv.recipe_record(recipe))  # the same recipe: accepted
+    other = parse_args(["--preset", "cornell_rgb", "--data-dir", "D", "--image-size", "224"])
+    with pytest.raises(ValueError, match="image_size differ"):
+        cv.check_recipe(tmp_path, cv.recipe_record(other))
+    record = {**cv.recipe_record(recipe), "eigen_convolutions": not cv.recipe_record(recipe)["eigen_convolutions"]}
+    with pytest.raises(ValueError, match="eigen_convolutions"):
+        cv.check_recipe(tmp_path, record)  # another convolution library: other bits
+
+
+def test_summary_table(tmp_path: Path) -> None:
+    rows = [{"fold": k, "accuracy": a, "accuracy_topn": 1.0, "n_images": 10, "train_s": 60.0, "real_cornell": r,
+             "real_cornell_n": 20, "workdir": "w"} for k, (a, r) in enumerate([(0.9, 0.5), (0.8, 0.75)])]
+    s = cv.summarise(rows, {"recipe": {}, "eigen_convolutions": True}, "python -m hrg_jax.cv X", tmp_path)
+    assert s["accuracy"]["mean"] == pytest.approx(0.85) and s["accuracy"]["std"] == pytest.approx(np.std([0.9, 0.8], ddof=1))
+    table = (tmp_path / "cv.md").read_text()
+    assert "| 0 | 10 | 90.0% | 100.0% | 10/20 | 1.0 |" in table and "85.0 ± 7.1%" in table
+    assert json.loads((tmp_path / "cv.json").read_text())["real_cornell"]["mean"] == pytest.approx(0.625)
+
+
+def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) -> None:
+    # blocks 20..27 (ids 200-279, block 24 is the fixed held-out one): each cv fold has crops
+    data = _crops(tmp_path / "crops", [200, 205, 210, 215, 220, 230, 235, 240, 245, 250, 260, 270])
+    argv = ["--out", str(tmp_path / "out"), "--folds", "0", "1", "--quiet", "--preset", "cornell_rgb",
+            "--data-dir", str(data), "--model", "hrgnet_tiny", "--image-size", "32", "--batch-size", "2",
+            "--epochs", "1", "--num-workers", "0"]
+    summary = cv.main(argv)
+    assert [r["fold"] for r in summary["folds"]] == [0, 1] and summary["n_folds"] == 2
+    n_val = sum(r["n_images"] for r in summary["folds"])
+    held_out = {240, 245}
+    assert 0 < n_val <= 12 - len(held_out)
+    for r in summary["folds"]:
+        cfg = json.loads((Path(r["workdir"]) / "config.json").read_text())
+        assert cfg["split"] == "cv" and cfg["fold"] == r["fold"]
+    mtime = (tmp_path / "out" / "fold0" / "model.json").stat().st_mtime
+    again = cv.main(argv)  # finished folds are scored from their results, not trained again
+    assert (tmp_path / "out" / "fold0" / "model.json").stat().st_mtime == mtime
+    assert again["accuracy"] == summary["accuracy"]
+    assert "mean ± std" in (tmp_path / "out" / "cv.md").read_text()
+    with pytest.raises(SystemExit, match="--fold is set per fold"):
+        cv.main(argv + ["--fold", "2"])
