@@ -23,7 +23,7 @@ from typing import Any
 
 from hrg_jax import models
 from hrg_jax.ablate_report import write_curve, write_outputs
-from hrg_jax.config import SIM2REAL_DATA, TrainConfig
+from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
 from hrg_jax.train import train
 
@@ -119,15 +119,12 @@ _CURVE_SIZES = (25, 100, 250, 0)
 _CURVE_ARMS = [Arm(f"{'pretrained' if pre else 'scratch'}, {n or 'all'} real", "hrgnet_w18_small",
                    config={"train_images": n, **({"init_from": PRETRAINED} if pre else {})})
                for pre in (False, True) for n in _CURVE_SIZES]
-# Built-in RGB scenes framed like the crops: one or two objects per table, 4.3 mm a pixel at
-# 112 px (median; the crops: 4.6), the crops' recipe, 2000 scenes, 6 epochs (618 steps). Labels
-# 2.5 cm wider on each side than the fingers' contacts, as wide as Cornell's hand-drawn ones
-# (median 7.5 cm against Cornell's 8.2 cm; the default 0.8 cm gives 4.0 cm, and the
-# pretrained model scored 7.0% instead of 24.2% on the crops: docs/RESULTS.md).
-_BUILTIN_RGB = dict(
-    _CORNELL_RGB, dataset="synthetic", input="rgb", model="hrgnet_w18_small", synthetic_num=2000,
-    synthetic_size=112, synthetic_rgb="raycast", synthetic_objects=2, synthetic_height_min=0.3,
-    synthetic_height_max=0.6, synthetic_label_margin=0.025)
+# Built-in RGB scenes framed like the crops (train.py's builtin_rgb preset): 2000 scenes, the
+# crops' recipe, 6 epochs (618 steps). Labels 2.5 cm wider on each side than the fingers'
+# contacts, as wide as Cornell's hand-drawn ones (median 7.5 cm against Cornell's 8.2 cm; the
+# default 0.8 cm gives 4.0 cm, and the pretrained model scored 7.0% instead of 24.2% on the
+# crops: docs/RESULTS.md).
+_BUILTIN_RGB = dict(TRAIN_PRESETS["builtin_rgb"])
 
 PRESETS: dict[str, GridSpec] = {
     # The quick preset's data and optimiser (hrg_jax/config.py), a shorter budget, 3 seeds.

@@ -83,6 +83,31 @@ PRESETS: dict[str, dict[str, Any]] = {
         "augment": "affine",
         "eval_every": 5,
     },
+    # Built-in RGB scenes framed like the Cornell crops, for a start of the real-RGB recipes
+    # (--init-from; docs/RESULTS.md "What built-in pretraining buys"): one or two objects a
+    # table seen from 0.3-0.6 m (4.3 mm a pixel at 112 px, the crops 4.6), labels 2.5 cm past
+    # the contacts (Cornell's hand-drawn openings), the crops' optimiser, 618 steps.
+    "builtin_rgb": {
+        "model": "hrgnet_w18_small",
+        "dataset": "synthetic",
+        "input": "rgb",
+        "image_size": 112,
+        "width_scale": 75.0,
+        "batch_size": 16,
+        "epochs": 6,
+        "lr": 2e-3,
+        "lr_schedule": "cosine",
+        "weight_decay": 1e-4,
+        "augment": "affine",
+        "eval_every": 6,
+        "synthetic_num": 2000,
+        "synthetic_size": 112,
+        "synthetic_rgb": "raycast",
+        "synthetic_objects": 2,
+        "synthetic_height_min": 0.3,
+        "synthetic_height_max": 0.6,
+        "synthetic_label_margin": 0.025,
+    },
 }
 
 

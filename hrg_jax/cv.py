@@ -27,6 +27,7 @@ from typing import Any
 
 from hrg_jax.config import TrainConfig, parse_args as parse_train_args
 from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
+from hrg_jax.grasp import Q_SIGMA, THRESHOLD
 from hrg_jax.runtime import eigen_convolutions_in_effect
 from hrg_jax.train import train
 
@@ -129,6 +130,75 @@ def summarise(rows: list[dict[str, Any]], record: dict[str, Any], command: str, 
     return summary
 
 
+def parse_decodings(items: list[str]) -> list[dict[str, float]]:
+    """``q_sigma=0,1,2 threshold=0,0.2`` -> every combination, as decode keyword arguments."""
+    axes: dict[str, list[float]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD]}
+    for item in items:
+        name, sep, values = item.partition("=")
+        if not sep or name not in axes:
+            raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,... or threshold=V,V,...")
+        try:
+            axes[name] = [float(v) for v in values.split(",")]
+        except ValueError:
+            raise SystemExit(f"--decodings {item!r}: the values must be numbers")
+    return [{"q_sigma": q, "threshold": t} for q in axes["q_sigma"] for t in axes["threshold"]]
+
+
+def score_decodings(workdir: Path, decodings: list[dict[str, float]]) -> list[dict[str, Any]]:
+    """Top-1 of one fold's final model on its validation fold under each decoding: the network
+    runs once, every decoding reads the same maps (the exact metric, as evaluate.py)."""
+    import jax
+    import numpy as np
+
+    from hrg_jax.config import load_config
+    from hrg_jax.evaluate import load_model
+    from hrg_jax.grasp import decode_batch
+    from hrg_jax.metrics import grasp_correct
+    from hrg_jax.pipeline import make_split_loader
+    from hrg_jax.train import MAPS, Placement, eval_batches
+
+    spec, module, variables, _ = load_model(workdir)
+    cfg = load_config(workdir)
+    loader = make_split_loader(cfg, workdir, "val", cfg.batch_size)
+    forward = jax.jit(lambda v, x: module.apply(v, x, train=False))
+    maps, grasps, valid = [], [], []
+    for _, count, dev in eval_batches(loader, Placement.create(1), cfg.batch_size):
+        out = forward(variables, dev["image"])
+        maps.append({k: np.asarray(out[k])[:count] for k in MAPS})
+        grasps.append(np.asarray(dev["grasps"])[:count])
+        valid.append(np.asarray(dev["grasps_valid"])[:count])
+    maps = {k: np.concatenate([m[k] for m in maps]) for k in MAPS}
+    grasps, valid = np.concatenate(grasps), np.concatenate(valid)
+    width_scale = float(spec.get("width_scale", cfg.width_scale))
+    rows = []
+    for d in decodings:
+        score = jax.jit(lambda m, g, gv, d=d: grasp_correct(
+            *decode_batch(m, max_grasps=1, width_scale=width_scale, **d)[:2], g, gv))
+        correct = np.asarray(score(maps, grasps, valid))
+        rows.append({**d, "fold": cfg.fold, "correct": int(correct.sum()), "n_images": len(correct)})
+    return rows
+
+
+def write_decodings(rows: list[dict[str, Any]], command: str, out: Path) -> None:
+    """decode.md / decode.json: top-1 of each decoding, per fold and as mean ± std over folds."""
+    by: dict[tuple[float, float], list[dict[str, Any]]] = {}
+    for r in rows:
+        by.setdefault((r["q_sigma"], r["threshold"]), []).append(r)
+    folds = sorted({r["fold"] for r in rows})
+    lines = ["| Q, angle smoothing (sigma, input px) | threshold | " + " | ".join(f"fold {k}" for k in folds)
+             + " | mean ± std |", "|---:|---:|" + "---:|" * (len(folds) + 1)]
+    for (q, t), rs in sorted(by.items()):
+        accs = [r["correct"] / r["n_images"] for r in sorted(rs, key=lambda r: r["fold"])]
+        std = statistics.stdev(accs) if len(accs) > 1 else 0.0
+        lines.append(f"| {q:g} | {t:g} | " + " | ".join(f"{100 * a:.1f}%" for a in accs)
+                     + f" | {100 * statistics.fmean(accs):.1f} ± {100 * std:.1f}% |")
+    (out / "decode.json").write_text(json.dumps({"command": command, "rows": rows}, indent=2) + "\n")
+    (out / "decode.md").write_text(f"# Decoding on the cv folds\n\n`{command}`\n\n" + "\n".join(lines)
+                                   + "\n\nTop-1 of each fold's final model on its validation fold, the network "
+                                   "run once and its maps decoded each way (the default: sigma "
+                                   f"{Q_SIGMA:g}, threshold {THRESHOLD:g}).\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """hrg_jax.cv's own flags; the rest are train.py's."""
     ap = argparse.ArgumentParser(allow_abbrev=False, description="A training recipe on the cv folds of the Cornell crops "
@@ -138,6 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--real", action="append", default=[], metavar="NAME=DIR",
                     help="also score each fold's model on a real folder with evaluate.py's defaults, "
                          "e.g. --real cornell=../shared/data/cornell_samples (full frames)")
+    ap.add_argument("--decodings", nargs="+", default=None, metavar="NAME=V,V",
+                    help="after the folds, score each fold's maps under every combination of decodings, e.g. "
+                         "q_sigma=0,1,2,3 threshold=0,0.2: DIR/decode.md")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -155,6 +228,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if not sep or name not in ("cornell", "cornell_crops", "jacquard"):
             raise SystemExit(f"--real {item!r}: expected cornell=DIR, cornell_crops=DIR or jacquard=DIR")
         real[name] = folder
+    grid = parse_decodings(args.decodings) if args.decodings else None
     recipe = parse_train_args(rest)
     configs = fold_configs(recipe, args.out, args.folds)
     record = recipe_record(recipe)
@@ -167,6 +241,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     command = "python -m hrg_jax.cv " + " ".join(shlex.quote(a) for a in argv)
     summary = summarise(rows, record, command, args.out)
     print((args.out / "cv.md").read_text(), flush=True)
+    if grid:
+        write_decodings([r for cfg in configs for r in score_decodings(Path(cfg.workdir), grid)], command, args.out)
+        print((args.out / "decode.md").read_text(), flush=True)
     return summary
 
 

@@ -93,14 +93,17 @@ def ms_per_image(predict: Any, variables: Any, shape: tuple[int, ...], repeats: 
 
 
 def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size: int,
-             keep_examples: int = 0, width_scale: float = WIDTH_SCALE, failures: bool = False) -> dict[str, Any]:
-    """Accuracy over a loader; optionally keeps the first examples for figures, and with
-    ``failures`` one row per image of why its top-1 grasp failed (hrg_jax.failures)."""
+             keep_examples: int = 0, width_scale: float = WIDTH_SCALE, failures: bool = False,
+             keep_misses: int = 0) -> dict[str, Any]:
+    """Accuracy over a loader; optionally keeps the first examples for figures (and the first
+    ``keep_misses`` wrong ones, for a montage), and with ``failures`` one row per image of why
+    its top-1 grasp failed (hrg_jax.failures)."""
     predict = make_predict(module, top_n, width_scale)
     placement = Placement.create(1)
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
     top1, topn, n = 0, 0, 0
     examples: list[dict[str, np.ndarray]] = []
+    misses: list[dict[str, Any]] = []
     rows: list[dict[str, Any]] = []
     for batch, count, dev in eval_batches(loader, placement, batch_size):
         out, dec = predict(variables, dev["image"])
@@ -109,17 +112,22 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
         top1 += int(c1.sum())
         topn += int(cn.sum())
         n += count
+        def example(i: int) -> dict[str, Any]:
+            return {"image": np.asarray(batch["image"][i]), "grasps": np.asarray(batch["grasps"][i]),
+                    "grasps_valid": np.asarray(batch["grasps_valid"][i]), "index": n - count + i,
+                    "pred": np.asarray(dec.rects[i]), "pred_valid": np.asarray(dec.valid[i]),
+                    "correct": bool(c1[i]), **{k: np.asarray(out[k][i]) for k in MAPS}}
+
         for i in range(min(count, keep_examples - len(examples))):
-            examples.append({"image": np.asarray(batch["image"][i]), "grasps": np.asarray(batch["grasps"][i]),
-                             "grasps_valid": np.asarray(batch["grasps_valid"][i]),
-                             "pred": np.asarray(dec.rects[i]), "pred_valid": np.asarray(dec.valid[i]),
-                             "correct": bool(c1[i]), **{k: np.asarray(out[k][i]) for k in MAPS}})
+            examples.append(example(i))
+        for i in np.flatnonzero(~c1)[:max(0, keep_misses - len(misses))]:
+            misses.append(example(int(i)))
         if failures:
             rows += failure_rows(np.asarray(dec.rects[:count, 0]), np.asarray(dec.valid[:count, 0]),
                                  np.asarray(batch["grasps"][:count]), np.asarray(batch["grasps_valid"][:count]),
                                  c1, np.asarray(out["pos"][:count]).max(axis=(1, 2)), first=n - count)
     return {"accuracy": top1 / n, "accuracy_topn": topn / n, "n_images": n, "examples": examples,
-            "failures": rows}
+            "failures": rows, "misses": misses}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -133,7 +141,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
     width_scale = float(spec.get("width_scale", WIDTH_SCALE))  # the model's own width normalisation
     res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures,
-                   width_scale=width_scale, failures=args.failures)
+                   width_scale=width_scale, failures=args.failures or bool(args.montage), keep_misses=args.montage)
     channels = int(spec["input_channels"])
     ms = ms_per_image(make_predict(module, args.top_n, width_scale), variables, (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or args.path)
@@ -161,6 +169,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         from hrg_jax.figures import save_figures
 
         save_figures(res["examples"], out_dir / "figures", input_mode=cfg.input)
+    if args.montage and res["misses"]:
+        from hrg_jax.figures import save_montage
+
+        ids, names = loader.dataset.indices, getattr(loader.dataset.source, "names", None)
+        category = {r["image"]: r["category"] for r in res["failures"]}
+        titles = [f"{names[int(ids[m['index']])] if names else m['index']}: {category[m['index']]}"
+                  for m in res["misses"]]
+        path = save_montage(res["misses"], titles, out_dir / "misses.png", input_mode=cfg.input)
+        print(f"[evaluate] {len(res['misses'])} wrong images (labels green, top-1 red) -> {path}", flush=True)
     leak = " [LEAKS LABEL POSITIONS: label-centred crop]" if results["label_crop_leak"] else ""
     leak += f" [{n_bad} bad samples/lines skipped]" if n_bad else ""
     print(f"[evaluate] {spec['model']} on {cfg.dataset}/{args.split}: accuracy {res['accuracy']:.4f} "
@@ -192,7 +209,8 @@ def run_folds(args: argparse.Namespace) -> dict[str, Any]:
     """Cornell-style cross-validation: each fold workdir on its own validation fold; mean and std."""
     per_fold = []
     for folder in args.folds:
-        sub = argparse.Namespace(**{**vars(args), "path": folder, "folds": None, "out": None, "figures": 0})
+        sub = argparse.Namespace(**{**vars(args), "path": folder, "folds": None, "out": None, "figures": 0,
+                                    "montage": 0})
         per_fold.append(run(sub))
     accs = [r["accuracy"] for r in per_fold]
     summary = {
@@ -274,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")
+    ap.add_argument("--montage", type=int, default=0, metavar="N",
+                    help="draw the first N wrong images (labels green, top-1 red, failure mode) in OUT/misses.png")
     ap.add_argument("--folds", nargs="+", default=None, help="fold workdirs: report their mean and std")
     ap.add_argument("--failures", action="store_true",
                     help="classify each wrong top-1 grasp (no grasp, off the labels, wrong angle, too narrow or wide, "

@@ -32,6 +32,40 @@ def plot_maps(axes: Any, pos: np.ndarray, cos: np.ndarray, sin: np.ndarray, widt
         ax.set_yticks([])
 
 
+def _shown(image: np.ndarray, input_mode: str) -> tuple[np.ndarray, str | None]:
+    """What to draw of a network input: its depth channel in grey, or its RGB stretched to [0, 1]."""
+    if input_mode == "d":
+        return image[..., 0], "gray"
+    rgb = image[..., -3:]
+    return np.clip((rgb - rgb.min()) / max(np.ptp(rgb), 1e-6), 0, 1), None
+
+
+def save_montage(examples: list[dict[str, np.ndarray]], titles: list[str], path: Path, input_mode: str = "d",
+                 columns: int = 6) -> Path:
+    """One PNG of many inputs, each with its labels (green) and top-1 grasp (red) and a title:
+    the wrong images of an evaluation (``evaluate.py --montage N``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = -(-len(examples) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(2.3 * columns, 2.5 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, ex, title in zip(axes.ravel(), examples, titles):
+        img, cmap = _shown(ex["image"], input_mode)
+        ax.imshow(img, cmap=cmap)
+        _draw(ax, ex["grasps"], ex["grasps_valid"], "lime", 0.5)
+        _draw(ax, ex["pred"][:1], ex["pred_valid"][:1], "red", 1.2)
+        ax.set_title(title, fontsize=6.5)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def save_figures(examples: list[dict[str, np.ndarray]], out_dir: Path, input_mode: str = "d") -> list[Path]:
     """One PNG per example: input + ground truth (green) + prediction (red), and the maps."""
     import matplotlib
@@ -43,12 +77,8 @@ def save_figures(examples: list[dict[str, np.ndarray]], out_dir: Path, input_mod
     paths = []
     for i, ex in enumerate(examples):
         fig, axes = plt.subplots(1, 4, figsize=(14, 3.8))
-        img = ex["image"]
-        if input_mode == "d":
-            axes[0].imshow(img[..., 0], cmap="gray")
-        else:
-            rgb = img[..., -3:]
-            axes[0].imshow(np.clip((rgb - rgb.min()) / max(np.ptp(rgb), 1e-6), 0, 1))
+        img, cmap = _shown(ex["image"], input_mode)
+        axes[0].imshow(img, cmap=cmap)
         _draw(axes[0], ex["grasps"], ex["grasps_valid"], "lime", 0.8)
         _draw(axes[0], ex["pred"][:1], ex["pred_valid"][:1], "red", 1.5)
         axes[0].set_title(f"input: {'correct' if ex['correct'] else 'wrong'} (top-1)")

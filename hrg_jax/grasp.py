@@ -187,6 +187,7 @@ def decode_with_scores(
     min_distance: int = MIN_DISTANCE,
     threshold: float = THRESHOLD,
     width_scale: float = WIDTH_SCALE,
+    q_sigma: float = Q_SIGMA,
 ) -> Decoded:
     """Decode one image's maps [H, W] into its best ``max_grasps`` rectangles (pure, jit/vmap).
 
@@ -195,9 +196,11 @@ def decode_with_scores(
     peaks are local maxima of Q over a (2d+1)^2 window above ``threshold``, taken greedily in
     order of Q with no two closer than ``min_distance`` (Chebyshev). Rectangle length = width
     map x width_scale, jaw = length / 2. Slots without a peak have ``valid=False``.
+    ``q_sigma``: the Q and angle maps' smoothing (0: none).
     """
-    q = gaussian_blur(pos, Q_SIGMA)
-    angle_map = jnp.arctan2(gaussian_blur(sin, Q_SIGMA), gaussian_blur(cos, Q_SIGMA)) / 2
+    blur = (lambda m: gaussian_blur(m, q_sigma)) if q_sigma > 0 else (lambda m: m.astype(jnp.float32))
+    q = blur(pos)
+    angle_map = jnp.arctan2(blur(sin), blur(cos)) / 2
     length_map = gaussian_blur(width, WIDTH_SIGMA) * width_scale
     height, wid = q.shape
     q_safe = jnp.where(jnp.isfinite(q), q, -jnp.inf)

@@ -126,6 +126,9 @@ def test_cornell_rgb_presets_are_fair() -> None:
     assert {(c.epochs, c.image_size, c.batch_size, c.lr) for _, c in cruns} == {(6, 112, 16, 2e-3)}
     pre = ablate.pretrain_config(curve, Path("out"))
     assert (pre.dataset, pre.input, pre.model, pre.width_scale) == ("synthetic", "rgb", "hrgnet_w18_small", 75.0)
+    # train.py's builtin_rgb preset is the same run (a start for the real-RGB recipes: --init-from)
+    alone = parse_args(["--preset", "builtin_rgb", "--workdir", "out/pretrain", "--data-dir", "out/data"])
+    assert dataclasses.replace(alone, preset=None) == pre
 
 
 def test_cornell_rgb_ablation_tiny_budget_on_real_crops(tmp_path: Path) -> None:

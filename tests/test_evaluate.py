@@ -55,8 +55,10 @@ def test_evaluate_training_workdir(tmp_path: Path) -> None:
     result = train(cfg, quiet=True)
     for checkpoint in ("final", "latest"):
         res = evaluate_main([str(tmp_path / "run"), "--checkpoint", checkpoint, "--top-n", "2", "--batch-size", "4",
-                             "--out", str(tmp_path / checkpoint)])
+                             "--out", str(tmp_path / checkpoint), "--montage", "3"])
         assert res["checkpoint_step"] == result.step
+        # the montage draws the wrong images, at most 3 of them
+        assert (tmp_path / checkpoint / "misses.png").is_file() == (res["accuracy"] < 1)
         assert res["accuracy"] == pytest.approx(result.val["accuracy"])  # same split, same model, same metric
         assert res["n_images"] == result.val["n_images"] and res["level_depth"] is True
     # The exported model alone (no config.json) carries its levelled depth to evaluation and prediction.
