@@ -49,6 +49,10 @@ def save_montage(examples: list[dict[str, np.ndarray]], titles: list[str], path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    import io
+
+    from PIL import Image
+
     rows = -(-len(examples) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(2.3 * columns, 2.5 * rows), squeeze=False)
     for ax in axes.ravel():
@@ -61,8 +65,11 @@ def save_montage(examples: list[dict[str, np.ndarray]], titles: list[str], path:
         ax.set_title(title, fontsize=6.5)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=90)
     plt.close(fig)
+    # A 256-colour palette: the same picture in a fraction of the bytes.
+    Image.open(buf).convert("RGB").quantize(256).save(path, optimize=True)
     return path
 
 

@@ -7,21 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from test_data_crops import _crops
+
 from hrg_jax import cv
 from hrg_jax.config import parse_args
-from hrg_jax.data.base import write_rgb
-
-
-def _crops(root: Path, ids: list[int], size: int = 32) -> Path:
-    """A folder in the crops layout: one crop per id, two rectangles each."""
-    (root / "Images").mkdir(parents=True, exist_ok=True)
-    (root / "Annotations").mkdir(exist_ok=True)
-    rng = np.random.default_rng(0)
-    for i in ids:
-        name = f"pcd{i:04d}r_preprocessed_1"
-        write_rgb(root / "Images" / f"{name}.png", rng.integers(0, 255, (size, size, 3)).astype(np.uint8))
-        (root / "Annotations" / f"{name}.txt").write_text("10 8 12 20 18\n13 10 10 22 16\n")
-    return root
 
 
 def test_fold_configs_and_recipe_guard(tmp_path: Path) -> None:
