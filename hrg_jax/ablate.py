@@ -24,7 +24,7 @@ from typing import Any
 from hrg_jax import models
 from hrg_jax.ablate_report import write_curve, write_outputs
 from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
-from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
+from hrg_jax.evaluate import score_once
 from hrg_jax.train import train
 
 
@@ -197,19 +197,14 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
             res = train(cfg, quiet=quiet)
             if res.interrupted:
                 raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
-            args = evaluate_parser().parse_args([str(workdir), "--split", "val", "--top-n", str(cfg.top_n),
-                                              "--batch-size", str(cfg.batch_size)])
-            evaluate_run(args)
+            score_once(workdir, "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
         elif not quiet:
             print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}: done, skipped")
         real = {}
         for name, (kind, folder) in spec.real.items():
-            real_out = workdir / f"real_{name}"
-            if not (real_out / "results.json").is_file():
-                evaluate_run(evaluate_parser().parse_args([str(workdir), "--dataset", kind, "--data-dir", folder,
-                                                        "--split", "all", "--top-n", str(cfg.top_n),
-                                                        "--batch-size", str(cfg.batch_size), "--out", str(real_out)]))
-            real[f"real_{name}"] = json.loads((real_out / "results.json").read_text())["accuracy"]
+            real[f"real_{name}"] = score_once(workdir, "--dataset", kind, "--data-dir", folder, "--split", "all",
+                                              "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size),
+                                              out=workdir / f"real_{name}")["accuracy"]
         r = json.loads(results.read_text())
         n_train = json.loads((workdir / "model.json").read_text()).get("train_samples")
         rows.append({"arm": arm.label, "model": cfg.model, "input": cfg.input, "seed": cfg.seed,
@@ -258,15 +253,11 @@ def pretrain(spec: GridSpec, out: Path, quiet: bool = False) -> dict[str, Any]:
             print(f"[ablate] pretraining {cfg.model} on {cfg.dataset} data in {workdir}", flush=True)
         if train(cfg, quiet=quiet).interrupted:
             raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
-    scored = workdir / "on_grid_val"
-    if not (scored / "results.json").is_file():
-        base = spec.base
-        argv = [str(workdir), "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size),
-                "--out", str(scored)]
-        if base.get("dataset", "synthetic") != "synthetic":
-            argv += ["--dataset", base["dataset"], "--data-dir", str(base["data_dir"])]
-        evaluate_run(evaluate_parser().parse_args(argv))
-    r = json.loads((scored / "results.json").read_text())
+    base = spec.base
+    flags = ["--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size)]
+    if base.get("dataset", "synthetic") != "synthetic":
+        flags += ["--dataset", base["dataset"], "--data-dir", str(base["data_dir"])]
+    r = score_once(workdir, *flags, out=workdir / "on_grid_val")
     return {"accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
             "epochs": cfg.epochs, "dataset": cfg.dataset, "workdir": str(workdir)}
 

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from hrg_jax.config import TrainConfig, parse_args as parse_train_args
-from hrg_jax.evaluate import build_parser as evaluate_parser, run as evaluate_run
+from hrg_jax.evaluate import score_once
 from hrg_jax.grasp import Q_SIGMA, THRESHOLD
 from hrg_jax.runtime import eigen_convolutions_in_effect
 from hrg_jax.train import train
@@ -81,23 +81,16 @@ def run_fold(cfg: TrainConfig, real: dict[str, str], quiet: bool = False) -> dic
     if not results.is_file():
         t0 = time.perf_counter()
         res = train(cfg, quiet=quiet)
+        before = json.loads(timing.read_text())["train_s"] if timing.is_file() else 0.0
+        timing.write_text(json.dumps({"train_s": before + time.perf_counter() - t0}) + "\n")  # resumes add up
         if res.interrupted:
             raise SystemExit("[cv] interrupted; rerun the same command to continue")
-        wall = time.perf_counter() - t0
-        before = json.loads(timing.read_text())["train_s"] if timing.is_file() else 0.0
-        timing.write_text(json.dumps({"train_s": before + wall}) + "\n")  # a resumed fold adds up
-        evaluate_run(evaluate_parser().parse_args([str(workdir), "--split", "val", "--top-n", str(cfg.top_n),
-                                                   "--batch-size", str(cfg.batch_size)]))
-    row = json.loads(results.read_text())
+    row = score_once(workdir, "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
     out = {"fold": cfg.fold, "accuracy": row["accuracy"], "accuracy_topn": row["accuracy_topn"],
            "n_images": row["n_images"], "train_s": json.loads(timing.read_text())["train_s"] if timing.is_file()
            else None, "workdir": str(workdir)}
     for name, folder in real.items():
-        real_out = workdir / f"real_{name}"
-        if not (real_out / "results.json").is_file():
-            evaluate_run(evaluate_parser().parse_args([str(workdir), "--dataset", name, "--data-dir", folder,
-                                                       "--split", "all", "--out", str(real_out)]))
-        r = json.loads((real_out / "results.json").read_text())
+        r = score_once(workdir, "--dataset", name, "--data-dir", folder, "--split", "all", out=workdir / f"real_{name}")
         out[f"real_{name}"] = r["accuracy"]
         out[f"real_{name}_n"] = r["n_images"]
     return out

@@ -186,6 +186,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return results
 
 
+def score_once(path: str | Path, *flags: str, out: str | Path | None = None) -> dict[str, Any]:
+    """The results.json of ``evaluate.py PATH FLAGS [--out OUT]``, evaluated only where it is not
+    written yet (OUT defaults to PATH), so that grids and folds resume without scoring again."""
+    done = Path(out or path) / "results.json"
+    if not done.is_file():
+        run(build_parser().parse_args([str(path), *flags] + (["--out", str(out)] if out else [])))
+    return json.loads(done.read_text())
+
+
 def _write_failures(rows: list[dict[str, Any]], loader: Any, path: Path) -> dict[str, int]:
     """failures.csv (one row per image: its sample id, category, IoU, angle, opening ratio)."""
     import csv

@@ -32,6 +32,21 @@ def plot_maps(axes: Any, pos: np.ndarray, cos: np.ndarray, sin: np.ndarray, widt
         ax.set_yticks([])
 
 
+def save_png(fig: Any, path: Path, dpi: int) -> None:
+    """Save a matplotlib figure as a 256-colour PNG (the same picture at a fraction of the bytes:
+    maps and photos are noisy) and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi)
+    plt.close(fig)
+    Image.open(buf).convert("RGB").quantize(256).save(path, optimize=True)
+
+
 def _shown(image: np.ndarray, input_mode: str) -> tuple[np.ndarray, str | None]:
     """What to draw of a network input: its depth channel in grey, or its RGB stretched to [0, 1]."""
     if input_mode == "d":
@@ -49,10 +64,6 @@ def save_montage(examples: list[dict[str, np.ndarray]], titles: list[str], path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    import io
-
-    from PIL import Image
-
     rows = -(-len(examples) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(2.3 * columns, 2.5 * rows), squeeze=False)
     for ax in axes.ravel():
@@ -64,12 +75,7 @@ def save_montage(examples: list[dict[str, np.ndarray]], titles: list[str], path:
         _draw(ax, ex["pred"][:1], ex["pred_valid"][:1], "red", 1.2)
         ax.set_title(title, fontsize=6.5)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=90)
-    plt.close(fig)
-    # A 256-colour palette: the same picture in a fraction of the bytes.
-    Image.open(buf).convert("RGB").quantize(256).save(path, optimize=True)
+    save_png(fig, path, dpi=90)
     return path
 
 

@@ -66,15 +66,12 @@ def parse_intrinsics(text: str | None) -> tuple[float, ...] | None:
 
 def save_figure(path: Path, image: np.ndarray, grasps: list, maps: dict[str, np.ndarray], title: str) -> None:
     """Input image with the ranked rectangles (best in red) beside the Q, angle and width maps."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from PIL import Image
 
-    from hrg_jax.figures import plot_maps
+    from hrg_jax.figures import plot_maps, save_png
     from hrg_jax.grasp import rect_to_corners
 
     fig, axes = plt.subplots(1, 4, figsize=(15, 4))
@@ -93,12 +90,7 @@ def save_figure(path: Path, image: np.ndarray, grasps: list, maps: dict[str, np.
     axes[0].set_title(title)
     plot_maps(axes, maps["map_pos"], maps["map_cos"], maps["map_sin"], maps["map_width"], "Q (network pixels)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=80)
-    plt.close(fig)
-    # A 256-colour palette: the same picture at under half the bytes (the angle map is noisy).
-    Image.open(buf).convert("RGB").quantize(256).save(path, optimize=True)
+    save_png(fig, path, dpi=80)
 
 
 def build_parser() -> argparse.ArgumentParser:
