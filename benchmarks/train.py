@@ -32,7 +32,7 @@ def images_per_s(cfg: TrainConfig, devices: int, steps: int) -> tuple[float, flo
     tree = jax.jit(lambda k: state_to_tree(init_state(module, tx, k, 1, cfg.image_size)),
                    out_shardings=placement.replicated)(jax.random.key(0))
     state = tree_to_state(tree)
-    step = jax.jit(make_train_step(module, tx, cfg.loss), donate_argnums=0,
+    step = jax.jit(make_train_step(module, tx, cfg.loss, cfg.width_loss), donate_argnums=0,
                    in_shardings=(placement.replicated, placement.batch),
                    out_shardings=(placement.replicated, placement.replicated))
     rng = np.random.default_rng(0)

@@ -129,6 +129,9 @@ class TrainConfig:
     # Width map = gripper opening in pixels / width_scale (docs/FACTS.md §1: 150 at 224 px); a
     # smaller scale at a smaller input keeps the map's values, and so its loss, at the paper's size.
     width_scale: float = 150.0
+    # Where the width map is regressed: all (every pixel, paper eq. 2) | grasp (only where the Q
+    # target is positive, the pixels the decoder reads it at; docs/RESULTS.md)
+    width_loss: str = "all"
     layer_fusion: bool = True
     seed: int = 0
     workdir: str = "workdir"
@@ -201,7 +204,7 @@ class TrainConfig:
     def validate(self) -> "TrainConfig":
         """Fail early, naming the bad value."""
         choices = {"dataset": ("synthetic", "jacquard", "cornell", "cornell_crops"), "input": ("d", "rgb", "rgbd"),
-                   "loss": ("mse", "smooth_l1"), "split": ("auto", "image", "object", "fixed", "cv"),
+                   "loss": ("mse", "smooth_l1"), "width_loss": ("all", "grasp"), "split": ("auto", "image", "object", "fixed", "cv"),
                    "augment": ("quarter_zoom", "affine"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
                    "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine"),

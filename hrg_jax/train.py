@@ -78,16 +78,35 @@ def init_state(module: Any, tx: optax.GradientTransformation, key: jax.Array, in
     return TrainState(jnp.zeros((), jnp.int32), params, variables.get("batch_stats", {}), tx.init(params))
 
 
-def map_loss(pred: jax.Array, target: jax.Array, kind: str) -> jax.Array:
-    """Mean per-pixel loss of one map: squared error (paper eq. 2) or smooth-L1 (authors' code)."""
-    diff = pred - target
+def _pixel_loss(diff: jax.Array, kind: str) -> jax.Array:
     if kind == "mse":
-        return jnp.mean(diff**2)
+        return diff**2
     absd = jnp.abs(diff)
-    return jnp.mean(jnp.where(absd < 1.0, 0.5 * diff**2, absd - 0.5))
+    return jnp.where(absd < 1.0, 0.5 * diff**2, absd - 0.5)
 
 
-def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str) -> Callable:
+def map_loss(pred: jax.Array, target: jax.Array, kind: str, mask: jax.Array | None = None) -> jax.Array:
+    """Mean per-pixel loss of one map: squared error (paper eq. 2) or smooth-L1 (authors' code);
+    with ``mask``, the mean over the masked pixels only (0 where none is)."""
+    per_pixel = _pixel_loss(pred - target, kind)
+    if mask is None:
+        return jnp.mean(per_pixel)
+    mask = mask.astype(per_pixel.dtype)
+    return jnp.sum(per_pixel * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def maps_loss(out: Mapping[str, jax.Array], batch: Mapping[str, jax.Array], kind: str,
+              width_loss: str = "all") -> dict[str, jax.Array]:
+    """The loss of each map. ``width_loss="grasp"`` regresses the opening only on the pixels
+    whose Q target is positive (the only ones the decoder reads it at), instead of on every
+    pixel, where the background's zeros pull the openings of a grasp region's edge down."""
+    parts = {k: map_loss(out[k], batch[k], kind) for k in MAPS if k != "width"}
+    mask = batch["pos"] > 0 if width_loss == "grasp" else None
+    parts["width"] = map_loss(out["width"], batch["width"], kind, mask)
+    return parts
+
+
+def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str, width_loss: str = "all") -> Callable:
     """The pure step `(state, batch) -> (state, metrics)`; the loss sums the four maps."""
 
     def step(state: TrainState, batch: Mapping[str, jax.Array]) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -96,7 +115,7 @@ def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str) ->
                 {"params": params, "batch_stats": state.batch_stats}, batch["image"], train=True,
                 mutable=["batch_stats"],
             )
-            parts = {k: map_loss(out[k], batch[k], loss) for k in MAPS}
+            parts = maps_loss(out, batch, loss, width_loss)
             return sum(parts.values()), (parts, updates.get("batch_stats", {}))
 
         (total, (parts, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -109,7 +128,8 @@ def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str) ->
     return step
 
 
-def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDTH_SCALE) -> Callable:
+def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDTH_SCALE,
+                   width_loss: str = "all") -> Callable:
     """The pure evaluation step: losses and per-image top-1 / top-n correctness."""
 
     def step(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
@@ -118,8 +138,9 @@ def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDT
         gt, gv = batch["grasps"], batch["grasps_valid"]
         top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)
         topn = grasp_correct(dec.rects, dec.valid, gt, gv)
-        per_image = jax.vmap(lambda p, t: map_loss(p, t, loss))  # the training loss, one value an image
-        losses = sum(per_image(out[k], batch[k]) for k in MAPS)
+        # the training loss, one value an image
+        per_image = jax.vmap(lambda o, b: sum(maps_loss(o, b, loss, width_loss).values()))
+        losses = per_image({k: out[k] for k in MAPS}, {k: batch[k] for k in MAPS})
         return {"top1": top1, "topn": topn, "loss": losses}
 
     return step
@@ -373,10 +394,10 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
             print(f"[train] resuming {workdir} at step {meta['step']} (epoch {meta['data']['epoch']})", flush=True)
     state = tree_to_state(tree)
 
-    step_fn = jax.jit(make_train_step(module, tx, cfg.loss), donate_argnums=0,
+    step_fn = jax.jit(make_train_step(module, tx, cfg.loss, cfg.width_loss), donate_argnums=0,
                       in_shardings=(placement.replicated, placement.batch),
                       out_shardings=(placement.replicated, placement.replicated))
-    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale),  # replicated out: every process reads it
+    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss),  # replicated out: every process reads it
                       in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
     history: list[float] = list(meta["history"])
     step = int(meta["step"])

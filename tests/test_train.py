@@ -269,3 +269,34 @@ def test_init_from_starts_at_the_exported_weights(tiny_synthetic: Path, tmp_path
         train(_cfg(tiny_synthetic, tmp_path / "bad", model="hrgnet_tiny", init_from=str(src), max_steps=1), quiet=True)
     with pytest.raises(ValueError, match="do not match"):
         train(_cfg(tiny_synthetic, tmp_path / "bad2", input="rgb", init_from=str(src), max_steps=1), quiet=True)
+
+
+def test_width_loss_grasp_regresses_the_opening_only_where_q_is_positive() -> None:
+    """--width-loss grasp: the width map's mean error over the pixels with a positive Q target,
+    whatever the width map says elsewhere; the default is the paper's mean over every pixel."""
+    import jax.numpy as jnp
+
+    from hrg_jax.train import maps_loss
+
+    rng = np.random.default_rng(0)
+    pos = np.zeros((2, 8, 8), np.float32)
+    pos[0, 2:4, 3:6] = 1.0  # 6 grasp pixels in image 0, none in image 1
+    target = {"pos": pos, "cos": rng.normal(size=pos.shape).astype(np.float32),
+              "sin": rng.normal(size=pos.shape).astype(np.float32), "width": pos * 0.4}
+    out = {k: v + rng.normal(size=pos.shape).astype(np.float32) * 0.1 for k, v in target.items()}
+    out["width"] = np.where(pos > 0, 0.3, 5.0).astype(np.float32)  # off by 0.1 on grasps, far off elsewhere
+    every = maps_loss(out, target, "mse")
+    grasp = maps_loss(out, target, "mse", "grasp")
+    np.testing.assert_allclose(float(grasp["width"]), 0.01, rtol=1e-5)
+    np.testing.assert_allclose(float(every["width"]), float(np.mean((out["width"] - target["width"]) ** 2)), rtol=1e-6)
+    for k in ("pos", "cos", "sin"):
+        assert float(grasp[k]) == float(every[k])
+    # An image with no grasp pixel gives 0, not NaN; the gradient reaches only the masked pixels.
+    empty = {k: v[1:] for k, v in target.items()}
+    assert float(maps_loss({k: v[1:] for k, v in out.items()}, empty, "mse", "grasp")["width"]) == 0.0
+    import jax
+
+    g = jax.grad(lambda w: maps_loss({**out, "width": w}, target, "mse", "grasp")["width"])(jnp.asarray(out["width"]))
+    assert np.all(np.asarray(g)[pos == 0] == 0) and np.all(np.asarray(g)[pos > 0] != 0)
+    with pytest.raises(ValueError, match="width-loss"):
+        TrainConfig(width_loss="q").validate()
