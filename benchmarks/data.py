@@ -17,6 +17,7 @@ import numpy as np
 
 from hrg_jax.data import Loader, build_dataset
 from hrg_jax.machine import machine_line
+from hrg_jax.runtime import configure_xla
 
 
 def pipeline_rate(ds, batch: int, workers: int, batches: int) -> float:
@@ -67,6 +68,7 @@ def make_step(model: str, channels: int, size: int, batch: int):
 
 def main() -> None:
     """Run the benchmark and print a small table."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", default="synthetic", choices=["synthetic", "jacquard", "cornell"])
     ap.add_argument("--data-dir", type=Path, default=None)

@@ -18,7 +18,9 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
 from hrg_jax.machine import machine, machine_line
+from hrg_jax.runtime import configure_xla
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,6 +52,7 @@ def _sweep(out: Path, nproc: int, devices: int, sweep_args: list[str], timeout: 
 
 def main() -> None:
     """Run the three layouts and print the table plus a JSON line."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--physics", choices=("mjx", "native"), default="native")
     ap.add_argument("--num-envs", type=int, default=32)

@@ -20,6 +20,7 @@ from shapely.geometry import Polygon
 from hrg_jax.grasp import rect_to_corners, wrap_angle
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.machine import machine_line
+from hrg_jax.runtime import configure_xla
 
 
 def make_data(rng: np.random.Generator, n: int, g: int) -> tuple[np.ndarray, np.ndarray]:
@@ -54,6 +55,7 @@ def shapely_loop(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     """Time both paths on the same data and print the ratio."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", type=int, default=10_000)
     ap.add_argument("--gts", type=int, default=30)

@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from hrg_jax.machine import machine, machine_line
+from hrg_jax.runtime import configure_xla
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTENDERS = ("jax", "jax-bf16", "torch", "torch-bf16", "torch-compile")
@@ -266,6 +267,7 @@ def fmt(t: float, task: str, batch: int) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--models", nargs="+", default=["hrgnet_w18_small"], metavar="NAME[:SIZE]",
                    help="registered model names, each optionally with its own image size")

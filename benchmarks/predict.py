@@ -33,6 +33,7 @@ from hrg_jax.predict.core import Protocol  # noqa: E402
 from hrg_jax.predict.exported import load as load_exported  # noqa: E402
 from hrg_jax.predict.predictor import GraspPredictor  # noqa: E402
 from hrg_jax.machine import machine_line  # noqa: E402
+from hrg_jax.runtime import configure_xla  # noqa: E402
 
 DEFAULT = ("hrgnet_tiny:96", "hrgnet_w18_small:224", "hrgnet_w48:224")
 PAPER_MS = 52.6  # the paper: HRG-Net, ms per image on an RTX 2080 Super GPU
@@ -86,6 +87,7 @@ def bench(name: str, size: int, depth: np.ndarray, repeats: int, export: bool, p
 
 def main(argv: list[str] | None = None) -> list[dict]:
     """Print the latency table."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=list(DEFAULT), help="NAME:SIZE entries")
     ap.add_argument("--sensor", default="480,640", help="H,W of the sensor depth image")

@@ -22,6 +22,7 @@ from hrg_jax.config import TrainConfig  # noqa: E402
 from hrg_jax.machine import machine_line  # noqa: E402
 from hrg_jax.train import TRAIN_KEYS, Placement, init_state, make_optimizer, make_train_step, state_to_tree, \
     tree_to_state  # noqa: E402
+from hrg_jax.runtime import configure_xla  # noqa: E402
 
 
 def images_per_s(cfg: TrainConfig, devices: int, steps: int) -> tuple[float, float]:
@@ -53,6 +54,7 @@ def images_per_s(cfg: TrainConfig, devices: int, steps: int) -> tuple[float, flo
 
 def main() -> None:
     """Print 1-device (reference) and 2-device images/s and their ratio."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="hrgnet_tiny")
     ap.add_argument("--image-size", type=int, default=64)

@@ -1,4 +1,6 @@
-"""hrg-jax: HRG-Net grasp detection in JAX/Flax."""
-from hrg_jax.runtime import route_convolutions
+"""hrg-jax: HRG-Net grasp detection in JAX/Flax.
 
-route_convolutions()  # before jax starts: the convolution library that is faster on this CPU
+Importing the package changes nothing in the process: the command lines set their XLA flags in
+their entry points, and a library user gets the same with ``hrg_jax.runtime.configure_xla()``
+before the first jax computation.
+"""

@@ -25,6 +25,7 @@ from hrg_jax import models
 from hrg_jax.ablate_report import write_curve, write_outputs
 from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import score_once
+from hrg_jax.runtime import configure_xla
 from hrg_jax.train import train
 
 
@@ -337,6 +338,7 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
 
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     """CLI entry point."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     args = build_parser().parse_args(argv)
     rows = run_grid(spec_from_args(args), args.out, quiet=args.quiet)
     print((args.out / "results.md").read_text())

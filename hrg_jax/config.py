@@ -66,8 +66,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "level_depth": True,
         "eval_every": 5,
     },
-    # Real RGB images: HRG-Net W18-small on the Cornell crops (docs/DATA.md, docs/RESULTS.md),
-    # 36 min on the 2-core EPYC.
+    # Real RGB images: HRG-Net W18-small on the Cornell crops (docs/DATA.md; its wall time and
+    # figures: docs/RESULTS.md).
     "cornell_rgb": {
         "model": "hrgnet_w18_small",
         "dataset": "cornell_crops",

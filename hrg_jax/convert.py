@@ -22,6 +22,7 @@ from flax import traverse_util
 from hrg_jax import torch_pickle
 from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.models import INPUT_CHANNELS, abstract_variables, get, save
+from hrg_jax.runtime import configure_xla
 
 IGNORED_SUFFIXES = (".num_batches_tracked",)
 
@@ -134,6 +135,7 @@ def _parse_override(text: str) -> tuple[str, Any]:
 
 def main(argv: list[str] | None = None) -> None:
     """CLI entry point."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     p = argparse.ArgumentParser(prog="python -m hrg_jax.convert", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("src", type=Path, help="PyTorch .pt/.pth: a state_dict or torch.save(net)")

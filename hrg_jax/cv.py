@@ -28,7 +28,7 @@ from typing import Any
 from hrg_jax.config import TrainConfig, parse_args as parse_train_args
 from hrg_jax.evaluate import score_once
 from hrg_jax.grasp import Q_SIGMA, THRESHOLD
-from hrg_jax.runtime import eigen_convolutions_in_effect
+from hrg_jax.runtime import configure_xla, eigen_convolutions_in_effect
 from hrg_jax.train import train
 
 N_FOLDS = 5
@@ -144,7 +144,7 @@ def score_decodings(workdir: Path, decodings: list[dict[str, float]]) -> list[di
     import numpy as np
 
     from hrg_jax.config import load_config
-    from hrg_jax.evaluate import load_model
+    from hrg_jax.loading import load_model
     from hrg_jax.grasp import decode_batch
     from hrg_jax.metrics import grasp_correct
     from hrg_jax.pipeline import make_split_loader
@@ -210,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     argv = sys.argv[1:] if argv is None else argv
     args, rest = build_parser().parse_known_args(argv)
     for flag in ("--split", "--fold", "--workdir"):

@@ -19,55 +19,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from hrg_jax import models
-from hrg_jax.config import TrainConfig, load_config
+from hrg_jax.config import TrainConfig
 from hrg_jax.data import KINDS, SPLITS, resolve_split
-from hrg_jax.data.preprocess import frame_record, matched_crop_size, preprocess_spec, protocol_crop_size
+from hrg_jax.data.preprocess import frame_record, matched_crop_size, protocol_crop_size
 from hrg_jax.failures import failure_rows
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
+from hrg_jax.loading import load_model
 from hrg_jax.metrics import grasp_correct
-from hrg_jax.pipeline import config_pixel_scale, make_split_loader
-from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, enable_onednn, resolve_precision
+from hrg_jax.pipeline import make_split_loader
+from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, enable_onednn, resolve_precision
 from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
-
-
-def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, Any], Any, dict[str, Any], TrainConfig | None]:
-    """(spec, module, variables, config or None) of a workdir or an exported model directory.
-
-    checkpoint: "final" (the model exported at the end of training, else the latest
-    checkpoint), "latest" (newest checkpoint) or "best" (best validation accuracy; reported as
-    such: it is selected on the validation split).
-    """
-    path = Path(path).resolve()
-    cfg = load_config(path) if (path / "config.json").is_file() else None
-    if cfg is None or (checkpoint == "final" and (path / "model.json").is_file()):
-        spec, module, variables = models.load_variables(path)
-        return spec, module, variables, cfg
-    import orbax.checkpoint as ocp
-
-    sub = {"best": "best", "latest": "checkpoints", "final": "checkpoints"}[checkpoint]
-    mgr = ocp.CheckpointManager(path / sub, item_names=("state", "meta"),
-                                options=ocp.CheckpointManagerOptions(read_only=True))
-    step = mgr.latest_step() if sub == "checkpoints" else (mgr.best_step() if hasattr(mgr, "best_step") else None)
-    if step is None:
-        step = mgr.latest_step()
-    if step is None:
-        raise FileNotFoundError(f"{path / sub}: no checkpoint to evaluate")
-    tree = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
-    mgr.close()
-    channels = models.INPUT_CHANNELS[cfg.input]
-    module = models.get(cfg.model, input_channels=channels, **cfg.model_kwargs())
-    variables = {"params": tree["params"]}
-    if jax.tree_util.tree_leaves(tree.get("batch_stats", {})):
-        variables["batch_stats"] = tree["batch_stats"]
-    spec = {"model": cfg.model, "input_channels": channels, "input": cfg.input,
-            "overrides": cfg.model_kwargs(), "width_scale": cfg.width_scale, "step": int(step),
-            "source": f"{sub} checkpoint"}
-    if (path / "model.json").is_file():  # the run's recorded input protocol and pixel scale
-        spec["preprocess"] = models.read_spec(path).get("preprocess")
-    else:  # a run not exported yet: the same record, from its config and cached built-in data
-        spec["preprocess"] = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, cfg.crop_size,
-                                             config_pixel_scale(cfg, path), cfg.level_depth)
-    return spec, module, variables, cfg
 
 
 def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE) -> Any:
@@ -313,6 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     args = build_parser().parse_args(argv)
     if not args.path and not args.folds:
         build_parser().error("give a model directory or --folds")

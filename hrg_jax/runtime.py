@@ -1,7 +1,8 @@
 """XLA:CPU settings made before jax starts: which library runs the convolutions on this CPU
-(``route_convolutions``, applied when hrg_jax is imported), virtual CPU devices and the compile
-cache for the simulator's CLIs, the oneDNN flags of the bfloat16 path (docs/PERFORMANCE.md),
-and which precision suits this CPU (``resolve_precision``).
+(``route_convolutions``) and virtual CPU devices, set by every entry point through
+``configure_xla`` (importing hrg_jax changes nothing); the compile cache for the simulator's
+CLIs; the oneDNN flags of the bfloat16 path (docs/PERFORMANCE.md); and which precision suits
+this platform (``resolve_precision``).
 
 `--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT`
 hands XLA's dots to oneDNN, which runs bfloat16 dots on the CPU's matrix unit (AMX) where it
@@ -49,13 +50,33 @@ def route_convolutions() -> bool:
     flags = os.environ.get("XLA_FLAGS", "")
     if os.environ.get("HRG_JAX_XLA_DEFAULTS") == "0" or "ynn_fusion_type" in flags or not eigen_convolutions_faster()[0]:
         return False
-    if "jax" in sys.modules:
-        from jax._src import xla_bridge
-
-        if xla_bridge.backends_are_initialized():
-            return False
+    if _backends_started():
+        return False
     os.environ["XLA_FLAGS"] = " ".join(filter(None, [flags, EIGEN_CONVOLUTIONS]))
     return True
+
+
+def configure_xla(devices: int = 0) -> list[str]:
+    """Every XLA flag hrg-jax's entry points set for their process, in one place; call it before
+    the first jax computation (XLA reads XLA_FLAGS once, when its backends start). The
+    convolution library that is faster on this CPU (``route_convolutions``) and, with
+    ``devices`` > 0, that many virtual CPU devices. Importing hrg_jax sets nothing: a library
+    user calls this to run the programs (and get the bits) the command lines do. Returns the
+    flags appended."""
+    before = os.environ.get("XLA_FLAGS", "").split()
+    route_convolutions()
+    flags = os.environ.get("XLA_FLAGS", "")
+    if devices > 0 and "jax" not in sys.modules:  # once jax is imported, its device count may be read
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
+    return os.environ.get("XLA_FLAGS", "").split()[len(before):]
+
+
+def _backends_started() -> bool:
+    if "jax" not in sys.modules:
+        return False
+    from jax._src import xla_bridge
+
+    return xla_bridge.backends_are_initialized()
 
 
 def onednn_in_effect() -> bool:
@@ -80,24 +101,56 @@ def enable_onednn() -> bool:
 
 
 def setup_cpu_jax(devices: int) -> None:
-    """Persistent compile cache and ``devices`` virtual CPU devices (0: XLA's default), set in
-    the environment before jax is imported (they have no effect once it is)."""
+    """The simulator's process settings: a persistent compile cache, offscreen rendering and
+    ``configure_xla(devices)`` (0: XLA's default device count), set in the environment before
+    jax starts (they have no effect once it has)."""
     cache = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR", Path(__file__).resolve().parents[1] / ".cache" / "jax"))
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
     os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for --render
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-    if devices > 0 and "jax" not in sys.modules:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                                   + f" --xla_force_host_platform_device_count={devices}").strip()
+    configure_xla(devices)
+
+
+_ACCELERATOR_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin", "libtpu")
+
+
+def jax_platform() -> str:
+    """The platform jax computes on (cpu, gpu, tpu), without starting its backends where that can
+    be told: the started backend's, else the first of JAX_PLATFORMS, else cpu when no accelerator
+    plugin is installed; only then are the backends started to ask."""
+    import importlib.util
+
+    if "jax" in sys.modules:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():
+            import jax
+
+            return jax.default_backend()
+    first = os.environ.get("JAX_PLATFORMS", "").split(",")[0].strip().lower()
+    if first:
+        return {"cuda": "gpu", "rocm": "gpu"}.get(first, first)
+    if not any(importlib.util.find_spec(m) is not None for m in _ACCELERATOR_PLUGINS):
+        return "cpu"
+    import jax
+
+    return jax.default_backend()
 
 
 def choose_precision(precision: str) -> tuple[str, str, bool]:
     """(float32 | bfloat16, the reason, whether it will run slower than float32) for a requested
-    precision, without logging. ``auto``: bfloat16 where the CPU has a fast bfloat16 path (AMX or
-    AVX512-BF16, not capped by XLA_FLAGS or ONEDNN_MAX_CPU_ISA), else float32 (on the AVX2-only
-    EPYC bfloat16 made HRG-Net W48's forward 1.7x slower, docs/PERFORMANCE.md)."""
+    precision, without logging. ``auto``: on a CPU, bfloat16 where it has a fast bfloat16 path
+    (AMX or AVX512-BF16, not capped by XLA_FLAGS or ONEDNN_MAX_CPU_ISA), else float32 (on the
+    AVX2-only EPYC bfloat16 made HRG-Net W48's forward 1.7x slower, docs/PERFORMANCE.md); on
+    another platform (a GPU) float32, whose figures are the ones measured: the host CPU's flags
+    say nothing there."""
     if precision not in PRECISION_CHOICES:
         raise ValueError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
+    platform = jax_platform()
+    if platform != "cpu":
+        if precision == "auto":
+            return "float32", f"auto: JAX platform {platform} (the CPU's bfloat16 flags do not apply)", False
+        return precision, f"requested (JAX platform {platform})", False
     fast, why = fast_bfloat16()
     if precision == "auto":
         chosen = "bfloat16" if fast else "float32"

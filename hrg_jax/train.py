@@ -36,8 +36,10 @@ from hrg_jax.config import TrainConfig, parse_args
 from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
+from hrg_jax.loading import write_preprocess
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import make_loaders, training_pixel_scale
+from hrg_jax.runtime import configure_xla
 
 log = logging.getLogger("hrg_jax.train")
 
@@ -363,6 +365,13 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     if n_bad and not quiet:
         print(f"[train] --skip-bad: {n_bad} bad samples or lines skipped, listed in "
               f"{workdir / 'bad_samples.json'}", flush=True)
+    # What the inputs are (window, pixel scale), recorded now: loading a checkpoint of this run
+    # needs neither the data pipeline nor the data (hrg_jax.loading).
+    is_loader = isinstance(train_loader, Loader)
+    preprocess = preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop, cfg.crop_size,
+                                 training_pixel_scale(train_loader) if is_loader else None, cfg.level_depth)
+    if main:
+        write_preprocess(workdir, preprocess)
     channels = models.INPUT_CHANNELS[cfg.input]
     module = models.get(cfg.model, input_channels=channels, **cfg.model_kwargs())
     tx = make_optimizer(cfg, len(train_loader))
@@ -471,10 +480,8 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                     save(val_acc)
         ckpts.wait()
         if not interrupted:  # every process: orbax writes the exported variables cooperatively
-            is_loader = isinstance(train_loader, Loader)
-            scale = training_pixel_scale(train_loader) if is_loader else None
             n_train = len(np.unique(train_loader.dataset.indices)) if is_loader else None
-            _export(workdir, cfg, state, step, scale, n_train)
+            _export(workdir, cfg, state, step, preprocess, n_train)
     finally:
         ckpts.close()
         logbook.close()
@@ -549,7 +556,7 @@ def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
         os.replace(tmp, path)
 
 
-def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per_px: float | None = None,
+def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, preprocess: dict[str, Any],
             train_samples: int | None = None) -> None:
     """Write the final model as an exported model dir (model.json + variables) in the workdir."""
     variables = {"params": state.params}
@@ -561,12 +568,12 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, m_per
                 extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
                        "init_from": cfg.init_from, "train_samples": train_samples,
                        "image_size": cfg.image_size, "crop": cfg.crop,
-                       "preprocess": preprocess_spec(cfg.dataset, cfg.input, cfg.image_size, cfg.crop,
-                                                     cfg.crop_size, m_per_px, cfg.level_depth)})
+                       "preprocess": preprocess})
 
 
 def main(argv: list[str] | None = None) -> RunResult:
     """CLI entry point (train.py and the hrg-train console script): config, runtime, train."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     cfg = parse_args(argv)
     distributed.initialize()  # several processes: docs/DISTRIBUTED.md (no-op otherwise)
     return train(cfg)

@@ -13,6 +13,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from hrg_jax.runtime import configure_xla
+
 
 def read_outcomes(folder: Path) -> list[dict[str, str]]:
     """The rows of folder/outcomes.csv, or a clear error."""
@@ -43,6 +45,7 @@ def agreement(a: list[dict[str, str]], b: list[dict[str, str]], where: str = "")
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI: print the agreement of two sweeps as a line per object and a JSON line."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(prog="python -m sim.agree", description=__doc__)
     ap.add_argument("a", type=Path)
     ap.add_argument("b", type=Path)

@@ -26,6 +26,12 @@ TEST_XLA_FLAGS = "--xla_backend_optimization_level=1 --xla_cpu_opt_preset=CPU_OP
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), TEST_XLA_FLAGS]))
 
+# The tests are an entry point like the command lines: the same XLA flags (the convolution
+# library of this CPU), set before the first jax computation and inherited by the CLIs they start.
+from hrg_jax.runtime import configure_xla  # noqa: E402
+
+configure_xla()
+
 
 def shared_path(*parts: str) -> Path:
     """Path under ../shared/data, or skip the test with a clear reason when absent."""

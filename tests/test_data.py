@@ -182,7 +182,9 @@ def test_level_depth_removes_a_tilted_table_and_keeps_objects():
 
 
 def test_same_batches_for_any_worker_count(tiny_synthetic):
-    for epoch_batches in zip(*(list(_loader(tiny_synthetic, w)) for w in (0, 2))):
+    serial, parallel = (list(_loader(tiny_synthetic, w)) for w in (0, 2))
+    assert len(serial) == len(parallel) > 0  # zip alone would pass with one side empty
+    for epoch_batches in zip(serial, parallel):
         _same(*epoch_batches)
 
 

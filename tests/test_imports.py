@@ -79,3 +79,69 @@ def test_no_private_names_across_modules() -> None:
                     and node.attr.startswith("_") and not node.attr.startswith("__")):
                 used.append(f"{path.relative_to(REPO_ROOT)}:{node.lineno}: {node.value.id}.{node.attr}")
     assert not used, "private names used across modules:\n" + "\n".join(used)
+
+
+def test_models_import_nothing_from_the_data_pipeline() -> None:
+    """Models sit beside the data, not above it: the input table both read is hrg_jax.inputs."""
+    modules = _modules()
+    found = [f"{p.relative_to(REPO_ROOT)}:{line}: {t}" for m, p in modules.items() if m.startswith("hrg_jax.models")
+             for t, _, line in _imports(p, modules) if t.startswith("hrg_jax.data")]
+    assert not found, "hrg_jax.models imports the data pipeline:\n" + "\n".join(found)
+
+
+def test_predicting_with_a_depth_model_imports_no_trainer_and_no_simulator(tmp_path: Path) -> None:
+    """Load a depth model (an exported directory and a training workdir's checkpoint) and predict
+    grasps on a depth frame: neither the trainer, the data pipeline, the evaluator nor MuJoCo is
+    imported, and importing hrg_jax left XLA_FLAGS as it was."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import jax
+
+    from hrg_jax import models
+    from hrg_jax.config import TrainConfig
+    from hrg_jax.data.preprocess import preprocess_spec
+    from hrg_jax.loading import write_preprocess
+
+    module = models.get("ggcnn", input_channels=1)
+    variables = jax.tree_util.tree_map(lambda s: jax.numpy.zeros(s.shape, s.dtype),
+                                       models.abstract_variables(module, 1))
+    record = preprocess_spec("synthetic", "d", 48, "center", 0, 0.004, True)
+    models.save(tmp_path / "exported", "ggcnn", 1, variables, input_mode="d", extra={"preprocess": record})
+    # A workdir whose only model is a checkpoint (model.json not written yet): its config and the
+    # preprocessing record training writes at its start.
+    workdir = tmp_path / "run"
+    workdir.mkdir()
+    cfg = TrainConfig(model="ggcnn", image_size=48, level_depth=True, workdir=str(workdir))
+    (workdir / "config.json").write_text(cfg.to_json())
+    write_preprocess(workdir, record)
+    from hrg_jax.checkpoint import RunCheckpoints
+    from hrg_jax.train import init_state, make_optimizer, state_to_tree
+
+    tx = make_optimizer(cfg)
+    tree = state_to_tree(init_state(module, tx, jax.random.key(0), 1, 48))
+    ckpts = RunCheckpoints(workdir, 1)
+    ckpts.save(3, tree, {"step": 3, "data": {}, "history": [], "val": None})
+    ckpts.wait()
+    ckpts.close()
+    code = (
+        "import json, os, sys, numpy as np\n"
+        "flags = os.environ.get('XLA_FLAGS', '')\n"
+        "from hrg_jax.predict import GraspPredictor\n"
+        "depth = np.full((60, 80), 0.5, np.float32); depth[20:40, 30:50] = 0.45\n"
+        "out = []\n"
+        "for path, ckpt in ((sys.argv[1], 'final'), (sys.argv[2], 'latest')):\n"
+        "    p = GraspPredictor.load(path, checkpoint=ckpt, precision='float32')\n"
+        "    out.append([len(p(depth=depth, top_k=2)), p.protocol.level, p.spec['preprocess'] == json.loads(sys.argv[3])])\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('mujoco', 'torch', 'sim')\n"
+        "             or m in ('hrg_jax.train', 'hrg_jax.pipeline', 'hrg_jax.evaluate', 'hrg_jax.data.synthetic'))\n"
+        "print(json.dumps([out, bad, flags == os.environ.get('XLA_FLAGS', '')]))\n")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    res = subprocess.run([sys.executable, "-c", code, str(tmp_path / "exported"), str(workdir), json.dumps(record)],
+                         capture_output=True, text=True, env=env, cwd=REPO_ROOT)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out, bad, flags_kept = json.loads(res.stdout.splitlines()[-1])
+    assert bad == [] and flags_kept
+    assert all(row[1:] == [True, True] and row[0] <= 2 for row in out), out

@@ -13,8 +13,11 @@ import pytest
 from hrg_jax import models
 from hrg_jax.models import conv_ops, resize, layers
 
-torch = pytest.importorskip("torch")
-F = torch.nn.functional
+try:  # the reference tests need torch (bash scripts/test.sh installs it); the rest of this file does not
+    import torch
+except ImportError:  # pragma: no cover - CI installs torch
+    torch = None
+needs_torch = pytest.mark.skipif(torch is None, reason="torch not installed: bash scripts/test.sh installs the reference")
 
 
 def nchw(x: np.ndarray) -> "torch.Tensor":
@@ -97,6 +100,7 @@ def test_outputs_at_input_resolution_for_odd_sizes(name: str, overrides: dict) -
 
 # --- PyTorch numerics ---------------------------------------------------------------------------
 
+@needs_torch
 def test_batchnorm_matches_torch_in_training_and_evaluation() -> None:
     rng = np.random.default_rng(1)
     xs = [rng.normal(2.0, 3.0, size=(3, 5, 4, 6)).astype(np.float32) for _ in range(2)]
@@ -119,15 +123,17 @@ def test_batchnorm_matches_torch_in_training_and_evaluation() -> None:
     np.testing.assert_allclose(np.asarray(bn.apply(v, xs[0], train=False)), nhwc(bn_t(nchw(xs[0]))), atol=1e-5)
 
 
+@needs_torch
 @pytest.mark.parametrize("src, dst", [((7, 7), (56, 56)), ((5, 3), (13, 11)), ((2, 2), (4, 4)),
                                       ((16, 16), (5, 5)), ((13, 9), (7, 4)), ((12, 12), (6, 6)),
                                       ((7, 5), (14, 20)), ((3, 3), (24, 3)), ((1, 4), (4, 8))])
 def test_bilinear_resize_matches_torch_align_corners_false(src: tuple, dst: tuple) -> None:
     x = np.random.default_rng(2).normal(size=(2, *src, 3)).astype(np.float32)
-    ref = nhwc(F.interpolate(nchw(x), size=dst, mode="bilinear", align_corners=False))
+    ref = nhwc(torch.nn.functional.interpolate(nchw(x), size=dst, mode="bilinear", align_corners=False))
     np.testing.assert_allclose(np.asarray(resize.resize_bilinear(jnp.asarray(x), dst)), ref, atol=1e-5)
 
 
+@needs_torch
 @pytest.mark.parametrize("k, s, p, op, n", [(3, 2, 1, 1, 5), (5, 2, 2, 1, 6), (9, 3, 3, 1, 4), (4, 2, 1, 0, 5),
                                             (4, 2, 2, 1, 7), (2, 2, 0, 0, 3), (9, 1, 4, 0, 6), (3, 1, 0, 0, 4)])
 def test_conv_transpose_matches_torch(k: int, s: int, p: int, op: int, n: int) -> None:
@@ -142,6 +148,7 @@ def test_conv_transpose_matches_torch(k: int, s: int, p: int, op: int, n: int) -
     np.testing.assert_allclose(np.asarray(layer.apply(v, x)), ref, atol=1e-5)
 
 
+@needs_torch
 @pytest.mark.parametrize("k, s, n", [(3, 2, 8), (3, 2, 7), (9, 3, 20), (4, 2, 9), (5, 2, 10)])
 def test_strided_conv_padding_matches_torch(k: int, s: int, n: int) -> None:
     x = np.random.default_rng(4).normal(size=(1, n, n, 2)).astype(np.float32)
@@ -153,6 +160,7 @@ def test_strided_conv_padding_matches_torch(k: int, s: int, n: int) -> None:
     np.testing.assert_allclose(np.asarray(layer.apply(v, x)), nhwc(t(nchw(x))), atol=1e-5)
 
 
+@needs_torch
 def test_hrgnet_training_step_matches_torch() -> None:
     """Train-mode forward (batch statistics) and the running-statistics update of a whole HRG-Net."""
     from torch_ref import randomise_bn, torch_model

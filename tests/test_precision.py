@@ -168,16 +168,31 @@ def test_eigen_convolutions_follow_the_cpu_and_its_cap(monkeypatch) -> None:
 
 @pytest.mark.parametrize("env, appended", [({}, None), ({"HRG_JAX_XLA_DEFAULTS": "0"}, False),
                                            ({"XLA_FLAGS": "--xla_cpu_experimental_ynn_fusion_type=LIBRARY_FUSION_TYPE_REDUCE"}, False)])
-def test_importing_hrg_jax_routes_convolutions_unless_told_not_to(env: dict, appended: bool | None) -> None:
-    code = ("import json, os, hrg_jax, hrg_jax.machine as m; "
-            "print(json.dumps([os.environ.get('XLA_FLAGS', ''), m.eigen_convolutions_faster()[0]]))")
+def test_configure_xla_routes_convolutions_unless_told_not_to(env: dict, appended: bool | None) -> None:
+    """Importing every package of hrg-jax leaves XLA_FLAGS as it was; ``configure_xla`` (what the
+    entry points call) routes the convolutions where the CPU wants it and keeps the user's flags."""
+    code = ("import json, os, hrg_jax, hrg_jax.train, hrg_jax.evaluate, hrg_jax.predict, sim.sweep; "
+            "import hrg_jax.machine as m, hrg_jax.runtime as r; imported = os.environ.get('XLA_FLAGS', ''); "
+            "r.configure_xla(); "
+            "print(json.dumps([imported, os.environ.get('XLA_FLAGS', ''), m.eigen_convolutions_faster()[0]]))")
     base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "HRG_JAX_XLA_DEFAULTS")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env={**base, **env},
                          cwd=REPO_ROOT).stdout
-    flags, here = json.loads(out.splitlines()[-1])
+    imported, flags, here = json.loads(out.splitlines()[-1])
+    assert imported == env.get("XLA_FLAGS", "")  # no side effect on import
     expected = here if appended is None else appended
     assert (runtime.EIGEN_CONVOLUTIONS in flags) == expected, (flags, here)
     assert flags.startswith(env.get("XLA_FLAGS", ""))  # the user's own flags are kept
+
+
+def test_precision_on_another_platform_is_float32_unless_asked(monkeypatch) -> None:
+    """On a GPU the host CPU's bfloat16 flags say nothing: auto keeps float32 there."""
+    monkeypatch.setattr(runtime, "jax_platform", lambda: "gpu")
+    monkeypatch.setattr(runtime, "fast_bfloat16", lambda: (True, "a CPU with AMX"))
+    assert runtime.choose_precision("auto")[:1] == ("float32",) and "gpu" in runtime.choose_precision("auto")[1]
+    assert runtime.choose_precision("bfloat16") == ("bfloat16", "requested (JAX platform gpu)", False)
+    monkeypatch.setattr(runtime, "jax_platform", lambda: "cpu")
+    assert runtime.choose_precision("auto")[0] == "bfloat16"
 
 
 def test_precision_auto_follows_the_cpu_and_its_caps(monkeypatch, caplog) -> None:

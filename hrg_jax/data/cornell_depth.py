@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from hrg_jax.data.base import DatasetError, write_depth
+from hrg_jax.runtime import configure_xla
 
 SHAPE = (480, 640)
 _PCD = re.compile(r"pcd\d+\.txt$")
@@ -66,6 +67,7 @@ def convert(txt: Path, shape: tuple[int, int] = SHAPE) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI: convert every point cloud under DATA_DIR, with a progress bar."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     from tqdm import tqdm
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hrg_jax.runtime import configure_xla
+
 STATS = ("slope_mm_px", "curvature_mm", "noise_mm", "height_mm", "object_px", "label_px", "range_m")
 TABLE_BAND = 0.01  # m: pixels this close to the fitted plane are table
 
@@ -170,6 +172,7 @@ def plot(rows: list[dict], names: list[str], path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--set", dest="sets", type=parse_set, action="append", required=True,
                     help="NAME=KIND:DIR[:WINDOW], repeatable")

@@ -22,6 +22,7 @@ from hrg_jax.data.kinds import RGB_ONLY
 from hrg_jax.data.preprocess import prepare, protocol_crop_size
 from hrg_jax.grasp import decode_batch, draw_targets
 from hrg_jax.metrics import grasp_correct
+from hrg_jax.runtime import configure_xla
 
 
 def _roundtrip(rect_sets: list[np.ndarray], size: int, chunk: int = 8) -> np.ndarray:
@@ -86,6 +87,7 @@ def inspect_dataset(data_dir: str | Path, dataset: str = "jacquard", *, depth: s
 
 def main(argv: list[str] | None = None) -> dict:
     """CLI: print (and optionally write as JSON) the summary of a dataset folder."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_dir", type=Path)
     ap.add_argument("--dataset", choices=["jacquard", "cornell", "cornell_crops"], default="jacquard")

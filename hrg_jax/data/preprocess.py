@@ -15,9 +15,9 @@ import numpy as np
 
 from hrg_jax.data.augment import IDENTITY, Augmentation, crop_resize, jitter_colour, rot90_image, rot90_rects, \
     warp_image, warp_rects, window_rects, zoom_window
+from hrg_jax.inputs import INPUT_MODES
 
 log = logging.getLogger("hrg_jax.data")
-INPUT_MODES: dict[str, int] = {"d": 1, "rgb": 3, "rgbd": 4}
 CROPS: tuple[str, ...] = ("center", "label_center")
 
 

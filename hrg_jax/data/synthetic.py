@@ -29,6 +29,7 @@ from hrg_jax.world.config import TABLE_TOP_Z, SceneConfig, kinds_from_spec  # no
 from hrg_jax.world.grasps import GraspSet, grasp_candidates  # noqa: E402
 from hrg_jax.data.jacquard import write_sample  # noqa: E402
 from hrg_jax.data.sensor import SensorConfig, sensor_depth  # noqa: E402
+from hrg_jax.runtime import configure_xla  # noqa: E402
 
 log = logging.getLogger("hrg_jax.data.synthetic")
 FORMAT_VERSION = 2  # 2: tilted cameras, sensor model, camera.json per view
@@ -306,6 +307,7 @@ def ensure(cache_dir: str | Path, num: int, seed: int = 0, rc: RenderConfig = Re
 
 def main(argv: list[str] | None = None) -> None:
     """CLI: write a synthetic dataset in Jacquard format."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--num", type=int, default=1000)

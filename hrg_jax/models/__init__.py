@@ -16,8 +16,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from hrg_jax.data.preprocess import INPUT_MODES
 from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
+from hrg_jax.inputs import INPUT_MODES
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.runtime import enable_onednn
 from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register

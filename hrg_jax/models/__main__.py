@@ -4,10 +4,12 @@ from __future__ import annotations
 import argparse
 
 from hrg_jax.models import INPUT_CHANNELS, names, param_count
+from hrg_jax.runtime import configure_xla
 
 
 def main(argv: list[str] | None = None) -> None:
     """Print each registered model's learnable parameters for depth, RGB and RGB-D inputs."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     parser = argparse.ArgumentParser(prog="python -m hrg_jax.models", description=__doc__)
     parser.add_argument("--models", nargs="*", default=None, help="subset of registered names")
     args = parser.parse_args(argv)

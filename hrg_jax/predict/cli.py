@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from hrg_jax.runtime import choose_precision, enable_onednn
+from hrg_jax.runtime import configure_xla
+
 
 log = logging.getLogger("hrg_jax.predict")
 DEPTH_PATTERN = "*.tif*,*.npy"
@@ -127,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point (also the ``hrg-predict`` console script)."""
+    configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     from tqdm import tqdm
 
     # The model code (and jax) loads on use: `--help` and bad flags answer at once.
@@ -147,8 +149,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     predicting = args.out is not None or args.figure is not None
     if (args.depth or args.rgb) is not None and not predicting and args.export is None:
         ap.error("give --out grasps.json and/or --figure (or --export DIR: the depth image gives its shape)")
-    if choose_precision(args.precision)[0] == "bfloat16":
-        enable_onednn()  # before the first jax computation (GraspPredictor.load logs the choice)
     intr = parse_intrinsics(args.intrinsics)
     kw = {} if args.threshold is None else {"threshold": args.threshold}
     pred = GraspPredictor.load(args.model, checkpoint=args.checkpoint, image_size=args.image_size,

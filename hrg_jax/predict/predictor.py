@@ -15,8 +15,8 @@ import numpy as np
 from hrg_jax import grasp as hgrasp
 from hrg_jax import models
 from hrg_jax.data.preprocess import frame_record, preprocess_spec, scale_window
-from hrg_jax.evaluate import load_model
-from hrg_jax.runtime import resolve_precision
+from hrg_jax.loading import load_model
+from hrg_jax.runtime import enable_onednn, resolve_precision
 from hrg_jax.predict import core, exported
 from hrg_jax.predict.exported import Grasp
 
@@ -64,7 +64,7 @@ class GraspPredictor:
     @classmethod
     def load(cls, directory: str | Path, *, checkpoint: str = "final", image_size: int | None = None,
              crop_size: int | None = None, precision: str = "auto", **kwargs: Any) -> GraspPredictor:
-        """From an exported/converted model directory or a training workdir (hrg_jax.evaluate.load_model).
+        """From an exported/converted model directory or a training workdir (hrg_jax.loading.load_model).
 
         precision "bfloat16" runs the network in bfloat16 (weights stored in float32 are cast
         once): several times faster on CPUs with AMX, with the accuracy in docs/PERFORMANCE.md;
@@ -72,6 +72,8 @@ class GraspPredictor:
         (hrg_jax.runtime.resolve_precision; the choice and reason are in ``spec``).
         """
         precision, reason = resolve_precision(precision)
+        if precision == "bfloat16":
+            enable_onednn()  # before loading starts jax's backends (XLA reads its flags once)
         spec, module, variables, cfg = load_model(directory, checkpoint)
         protocol = protocol_from(spec, cfg, image_size=image_size, crop_size=crop_size)
         module, variables = models.inference_model(spec, module, variables, precision, protocol.image_size)
