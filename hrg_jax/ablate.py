@@ -25,7 +25,7 @@ from hrg_jax import models
 from hrg_jax.ablate_report import write_curve, write_outputs
 from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import score_once
-from hrg_jax.runtime import configure_xla
+from hrg_jax.runtime import configure_xla, use_compile_cache
 from hrg_jax.train import train
 
 
@@ -339,6 +339,7 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     """CLI entry point."""
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
+    use_compile_cache()  # a second call loads its programs instead of compiling them
     args = build_parser().parse_args(argv)
     rows = run_grid(spec_from_args(args), args.out, quiet=args.quiet)
     print((args.out / "results.md").read_text())

@@ -195,7 +195,8 @@ class TrainConfig:
     # repeated to the whole training set's length so that every subset gets the same steps.
     train_images: int = 0
     # Fine-tuning: start from this exported model (a finished training workdir, or any model
-    # directory with model.json and variables/) instead of a random init; the optimiser starts fresh.
+    # directory with model.json and variables/, or the name of a model of hrg_jax.zoo) instead of a
+    # random init; the optimiser starts fresh.
     init_from: str | None = None
     num_devices: int = 0  # 0: all local devices
     model_overrides: dict[str, Any] = field(default_factory=dict)

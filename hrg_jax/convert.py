@@ -22,7 +22,7 @@ from flax import traverse_util
 from hrg_jax import torch_pickle
 from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.models import INPUT_CHANNELS, abstract_variables, get, save
-from hrg_jax.runtime import configure_xla
+from hrg_jax.runtime import configure_xla, use_compile_cache
 
 IGNORED_SUFFIXES = (".num_batches_tracked",)
 
@@ -136,6 +136,7 @@ def _parse_override(text: str) -> tuple[str, Any]:
 def main(argv: list[str] | None = None) -> None:
     """CLI entry point."""
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
+    use_compile_cache()  # a second call loads its programs instead of compiling them
     p = argparse.ArgumentParser(prog="python -m hrg_jax.convert", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("src", type=Path, help="PyTorch .pt/.pth: a state_dict or torch.save(net)")

@@ -28,7 +28,7 @@ from typing import Any
 from hrg_jax.config import TrainConfig, parse_args as parse_train_args
 from hrg_jax.evaluate import score_once
 from hrg_jax.grasp import Q_SIGMA, THRESHOLD
-from hrg_jax.runtime import configure_xla, eigen_convolutions_in_effect
+from hrg_jax.runtime import configure_xla, eigen_convolutions_in_effect, use_compile_cache
 from hrg_jax.train import train
 
 N_FOLDS = 5
@@ -211,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point."""
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
+    use_compile_cache()  # a second call loads its programs instead of compiling them
     argv = sys.argv[1:] if argv is None else argv
     args, rest = build_parser().parse_known_args(argv)
     for flag in ("--split", "--fold", "--workdir"):

@@ -27,7 +27,8 @@ from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.loading import load_model
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import make_split_loader
-from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, enable_onednn, resolve_precision
+from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, enable_onednn, resolve_precision, \
+    use_compile_cache
 from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
 
 
@@ -105,7 +106,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                    width_scale=width_scale, failures=args.failures or bool(args.montage), keep_misses=args.montage)
     channels = int(spec["input_channels"])
     ms = ms_per_image(make_predict(module, args.top_n, width_scale), variables, (cfg.image_size, cfg.image_size, channels))
-    out_dir = Path(args.out or args.path)
+    out_dir = Path(args.out or _default_out(args.path))
     out_dir.mkdir(parents=True, exist_ok=True)
     bad = write_bad_log(out_dir, loader)
     n_bad = len(bad)
@@ -145,6 +146,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
           f"(top-{args.top_n} {res['accuracy_topn']:.4f}), {res['n_images']} images, "
           f"{ms:.2f} ms/image{leak} -> {out_dir / 'results.json'}", flush=True)
     return results
+
+
+def _default_out(path: str) -> Path:
+    """Where results go without --out: the model's own folder, or runs/zoo/NAME for a model of
+    hrg_jax.zoo (the package's folder is not written to)."""
+    from hrg_jax import zoo
+
+    return Path("runs") / "zoo" / path if not Path(path).exists() and path in zoo.names() else Path(path)
 
 
 def score_once(path: str | Path, *flags: str, out: str | Path | None = None) -> dict[str, Any]:
@@ -234,7 +243,8 @@ def _scale_note(pre: dict[str, Any]) -> str:
 def build_parser() -> argparse.ArgumentParser:
     """evaluate.py's flags."""
     ap = argparse.ArgumentParser(description="Evaluate a grasp model with the exact rectangle metric.")
-    ap.add_argument("path", nargs="?", help="training workdir or exported/converted model directory")
+    ap.add_argument("path", nargs="?", help="training workdir, exported/converted model directory, or the name of a "
+                                            "model of hrg_jax.zoo (python -m hrg_jax.zoo lists them)")
     ap.add_argument("--checkpoint", choices=("final", "latest", "best"), default="final")
     ap.add_argument("--split", choices=("val", "train", "all"), default="val")
     ap.add_argument("--dataset", choices=KINDS, default=None)
@@ -275,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point."""
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
+    use_compile_cache()  # a second call loads its programs instead of compiling them
     args = build_parser().parse_args(argv)
     if not args.path and not args.folds:
         build_parser().error("give a model directory or --folds")

@@ -15,7 +15,7 @@ from typing import Any
 
 import jax
 
-from hrg_jax import models
+from hrg_jax import models, zoo
 from hrg_jax.config import TrainConfig, load_config
 
 PREPROCESS_FILE = "preprocess.json"  # a workdir's preprocessing record, written when training starts
@@ -48,7 +48,8 @@ def workdir_preprocess(path: Path, cfg: TrainConfig) -> dict[str, Any] | None:
 
 
 def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, Any], Any, dict[str, Any], TrainConfig | None]:
-    """(spec, module, variables, config or None) of a workdir or an exported model directory.
+    """(spec, module, variables, config or None) of a workdir, an exported model directory or a
+    model of hrg_jax.zoo by name.
 
     checkpoint: "final" (the model exported at the end of training, else the latest
     checkpoint), "latest" (newest checkpoint) or "best" (best validation accuracy; reported as
@@ -56,7 +57,7 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
     """
     if checkpoint not in ("final", "latest", "best"):
         raise ValueError(f"checkpoint must be final, latest or best, got {checkpoint!r}")
-    path = Path(path).resolve()
+    path = zoo.resolve(path).resolve()  # a zoo model's name goes wherever a model path does
     cfg = load_config(path) if (path / "config.json").is_file() else None
     if cfg is None or (checkpoint == "final" and (path / "model.json").is_file()):
         spec, module, variables = models.load_variables(path)

@@ -79,6 +79,32 @@ def _backends_started() -> bool:
     return xla_bridge.backends_are_initialized()
 
 
+def default_cache_dir() -> Path:
+    """The command lines' persistent compilation cache: $XDG_CACHE_HOME (else ~/.cache)/hrg-jax/jax.
+    One folder is safe across versions: jax keys each program by its jax and jaxlib versions, the
+    backend and the XLA flags, so another version compiles afresh beside the old entries."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hrg-jax" / "jax"
+
+
+def use_compile_cache() -> str | None:
+    """Turn on jax's persistent compilation cache for this process, so a second call of a command
+    line loads its programs instead of compiling them: JAX_COMPILATION_CACHE_DIR when set (jax
+    reads it), else ``default_cache_dir()``; HRG_JAX_COMPILE_CACHE=0 turns it off. Programs that
+    compile in under 0.5 s are kept too (jax's default keeps only those over 1 s). Returns the
+    folder in use, or None."""
+    if os.environ.get("HRG_JAX_COMPILE_CACHE") == "0":
+        return None
+    import jax
+
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir
+    if not folder:
+        folder = str(default_cache_dir())
+        jax.config.update("jax_compilation_cache_dir", folder)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return folder
+
+
 def onednn_in_effect() -> bool:
     """Whether this process's XLA_FLAGS hand dots to oneDNN."""
     return "onednn_fusion_type=LIBRARY_FUSION_TYPE_DOT" in os.environ.get("XLA_FLAGS", "")

@@ -39,7 +39,7 @@ from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.loading import write_preprocess
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import make_loaders, training_pixel_scale
-from hrg_jax.runtime import configure_xla
+from hrg_jax.runtime import configure_xla, use_compile_cache
 
 log = logging.getLogger("hrg_jax.train")
 
@@ -574,6 +574,7 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, prepr
 def main(argv: list[str] | None = None) -> RunResult:
     """CLI entry point (train.py and the hrg-train console script): config, runtime, train."""
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
+    use_compile_cache()  # a second call loads its programs instead of compiling them
     cfg = parse_args(argv)
     distributed.initialize()  # several processes: docs/DISTRIBUTED.md (no-op otherwise)
     return train(cfg)

@@ -38,7 +38,7 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Command-line options of a sweep."""
     ap = argparse.ArgumentParser(prog="python -m sim.sweep", description=__doc__)
-    ap.add_argument("--checkpoint", help="exported model DIR (hrg_jax.models.load); closed/open modes")
+    ap.add_argument("--checkpoint", help="exported model DIR or the name of a model of hrg_jax.zoo (hrg_jax.models.load); closed/open modes")
     ap.add_argument("--num-envs", type=int, default=16)
     ap.add_argument("--objects", type=int, default=1)
     ap.add_argument("--kinds", default="box",

@@ -15,7 +15,9 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from hrg_jax import zoo
 from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
 from hrg_jax.inputs import INPUT_MODES
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
@@ -94,9 +96,53 @@ def inference_model(spec: Mapping[str, Any], module: nn.Module, variables: Mappi
     return module, prepare_inference(module, variables, image_size)
 
 
+def _flat(tree: Mapping[str, Any]) -> dict[str, Any]:
+    """'/'-joined key paths -> leaves of a nested dict of arrays."""
+    leaves = jax.tree_util.tree_flatten_with_path(dict(tree))[0]
+    return {"/".join(str(getattr(k, "key", k)) for k in kp): leaf for kp, leaf in leaves}
+
+
+# Storage of a weights.npz (the zoo's format, hrg_jax.zoo): parameters in float16, the rest
+# (BatchNorm statistics) in float32; every array is computed in float32 after loading.
+WEIGHT_STORAGE = {"params": np.float16, "batch_stats": np.float32}
+
+
+def write_weights(path: str | Path, variables: Mapping[str, Any]) -> dict[str, str]:
+    """Write ``variables`` as one compressed npz (WEIGHT_STORAGE per collection); returns the
+    storage per collection. Refuses a parameter that float16 cannot hold."""
+    arrays = {}
+    for key, leaf in _flat(variables).items():
+        dtype = WEIGHT_STORAGE.get(key.split("/")[0], np.float32)
+        a = np.asarray(leaf, np.float32)
+        if dtype == np.float16 and np.abs(a).max(initial=0.0) > np.finfo(np.float16).max:
+            raise ValueError(f"{key}: values up to {np.abs(a).max():.3g} do not fit float16")
+        arrays[key] = a.astype(dtype)
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
+    return {k: np.dtype(v).name for k, v in WEIGHT_STORAGE.items()}
+
+
+def read_weights(path: str | Path, target: Mapping[str, Any]) -> dict[str, Any]:
+    """Variables shaped like ``target`` (abstract arrays) from a weights.npz, cast to the
+    target's dtypes; a clear error naming the first missing, extra or misshapen array."""
+    with np.load(path) as z:
+        stored = {k: z[k] for k in z.files}
+    want = _flat(target)
+    missing, extra = sorted(set(want) - set(stored)), sorted(set(stored) - set(want))
+    if missing or extra:
+        raise ValueError(f"{path}: arrays do not match the model (missing {missing[:3]}, unexpected {extra[:3]})")
+    for key, t in want.items():
+        if tuple(stored[key].shape) != tuple(t.shape):
+            raise ValueError(f"{path}: {key} has shape {stored[key].shape}, the model expects {tuple(t.shape)}")
+    leaves, treedef = jax.tree_util.tree_flatten(dict(target))
+    keys = list(want)  # the same flattening order as `leaves`
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(stored[k], t.dtype) for k, t in zip(keys, leaves)])
+
+
 def read_spec(directory: str | Path) -> dict[str, Any]:
-    """The model.json of an exported model directory, with a clear error when absent."""
-    path = Path(directory) / "model.json"
+    """The model.json of an exported model directory (or a zoo model's name), with a clear
+    error when absent."""
+    path = zoo.resolve(directory) / "model.json"
     if not path.is_file():
         raise FileNotFoundError(
             f"{path} not found: load() expects an exported model directory (model.json + variables/), "
@@ -110,14 +156,16 @@ def read_spec(directory: str | Path) -> dict[str, Any]:
 
 
 def load_variables(directory: str | Path) -> tuple[dict[str, Any], nn.Module, dict[str, Any]]:
-    """(spec, module, variables) of an exported model directory (the extension point for other
+    """(spec, module, variables) of an exported model directory or a zoo model's name (the extension point for other
     directory layouts: anything that yields the same triple can feed `Predictor`)."""
     import orbax.checkpoint as ocp
 
-    directory = Path(directory).resolve()
+    directory = zoo.resolve(directory).resolve()
     spec = read_spec(directory)
     module = get(spec["model"], input_channels=spec["input_channels"], **spec["overrides"])
     target = abstract_variables(module, spec["input_channels"])
+    if (directory / zoo.WEIGHTS).is_file():  # a zoo model (or any folder in its format)
+        return spec, module, dict(read_weights(directory / zoo.WEIGHTS, target))
     variables = ocp.StandardCheckpointer().restore(directory / "variables", target)
     return spec, module, dict(variables)
 

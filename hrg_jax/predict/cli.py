@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hrg_jax.runtime import configure_xla
+from hrg_jax.runtime import configure_xla, use_compile_cache
 
 
 log = logging.getLogger("hrg_jax.predict")
@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The CLI's flags."""
     ap = argparse.ArgumentParser(prog="python -m hrg_jax.predict", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("model", help="exported/converted model directory or training workdir")
+    ap.add_argument("model", help="exported/converted model directory, training workdir, or the name of a model of hrg_jax.zoo (python -m hrg_jax.zoo)")
     ap.add_argument("--depth", type=Path, help="depth image (TIFF/PNG/NPY, metres) or a folder of them")
     ap.add_argument("--rgb", type=Path, help="RGB image (PNG/JPG/NPY uint8) or a folder, paired in sorted order")
     ap.add_argument("--pattern", default=DEPTH_PATTERN, help=f"depth files in a folder (default {DEPTH_PATTERN!r})")
@@ -149,6 +149,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     predicting = args.out is not None or args.figure is not None
     if (args.depth or args.rgb) is not None and not predicting and args.export is None:
         ap.error("give --out grasps.json and/or --figure (or --export DIR: the depth image gives its shape)")
+    use_compile_cache()  # a second call loads its programs instead of compiling them
     intr = parse_intrinsics(args.intrinsics)
     kw = {} if args.threshold is None else {"threshold": args.threshold}
     pred = GraspPredictor.load(args.model, checkpoint=args.checkpoint, image_size=args.image_size,
