@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hrg_jax.data.kinds import check_input_mode, resolve_split
+from hrg_jax.data import registry
+from hrg_jax.data.registry import check_input_mode, resolve_split
 from hrg_jax.world.config import kinds_from_spec
 
 # The built-in data that transfers to real depth images (docs/DATA.md, "Where Cornell transfer
@@ -204,7 +205,7 @@ class TrainConfig:
 
     def validate(self) -> "TrainConfig":
         """Fail early, naming the bad value."""
-        choices = {"dataset": ("synthetic", "jacquard", "cornell", "cornell_crops"), "input": ("d", "rgb", "rgbd"),
+        choices = {"dataset": registry.names(), "input": ("d", "rgb", "rgbd"),
                    "loss": ("mse", "smooth_l1"), "width_loss": ("all", "grasp"), "split": ("auto", "image", "object", "fixed", "cv"),
                    "augment": ("quarter_zoom", "affine"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),

@@ -20,6 +20,7 @@ import numpy as np
 from flax import traverse_util
 
 from hrg_jax import torch_pickle
+from hrg_jax.data import registry
 from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.models import INPUT_CHANNELS, abstract_variables, get, save
 from hrg_jax.runtime import configure_xla, use_compile_cache
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", required=True, type=Path, help="output model directory")
     p.add_argument("--set", dest="overrides", action="append", type=_parse_override, default=[],
                    metavar="KEY=VALUE", help="config override (JSON value), e.g. layer_fusion=false")
-    p.add_argument("--dataset", choices=("cornell", "cornell_crops", "jacquard", "synthetic"), default="cornell",
+    p.add_argument("--dataset", choices=registry.names(), default="cornell",
                    help="what the weights were trained on, which sets the input protocol (default: cornell)")
     p.add_argument("--image-size", type=int, default=None,
                    help="the network input size the weights were trained at (default: GG-CNN 300, others 224)")

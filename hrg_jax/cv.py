@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from hrg_jax.config import TrainConfig, parse_args as parse_train_args
+from hrg_jax.data import registry
 from hrg_jax.evaluate import score_once
 from hrg_jax.grasp import Q_SIGMA, THRESHOLD
 from hrg_jax.runtime import configure_xla, eigen_convolutions_in_effect, use_compile_cache
@@ -37,7 +38,7 @@ _PER_FOLD = ("split", "fold", "workdir")  # what differs between the folds of on
 
 def fold_configs(recipe: TrainConfig, out: Path, folds: list[int]) -> list[TrainConfig]:
     """One TrainConfig per fold: the recipe on ``--split cv --fold K`` in ``OUT/fold{K}``."""
-    if recipe.dataset != "cornell_crops":
+    if "cv" not in (getattr(registry.find(recipe.dataset), "splits", ()) or ()):
         raise ValueError(f"hrg_jax.cv chooses recipes on the Cornell crops' cv folds: give --dataset "
                          f"cornell_crops (or --preset cornell_rgb), got --dataset {recipe.dataset}")
     bad = [k for k in folds if not 0 <= k < N_FOLDS]
@@ -220,8 +221,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     real = {}
     for item in args.real:
         name, sep, folder = item.partition("=")
-        if not sep or name not in ("cornell", "cornell_crops", "jacquard"):
-            raise SystemExit(f"--real {item!r}: expected cornell=DIR, cornell_crops=DIR or jacquard=DIR")
+        real_sets = [n for n in registry.names() if n != "synthetic"]
+        if not sep or name not in real_sets:
+            raise SystemExit(f"--real {item!r}: expected NAME=DIR with NAME one of {', '.join(real_sets)}")
         real[name] = folder
     grid = parse_decodings(args.decodings) if args.decodings else None
     recipe = parse_train_args(rest)

@@ -20,7 +20,7 @@ import numpy as np
 
 from hrg_jax import models
 from hrg_jax.config import TrainConfig
-from hrg_jax.data import KINDS, SPLITS, resolve_split
+from hrg_jax.data import KINDS, has_splits, resolve_split
 from hrg_jax.data.preprocess import frame_record, matched_crop_size, protocol_crop_size
 from hrg_jax.failures import failure_rows
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     if n_bad:
         results["bad_samples"] = bad
-    if cfg.dataset in SPLITS:
+    if has_splits(cfg.dataset):
         results.update(cornell_split=resolve_split(cfg.dataset, cfg.split), fold=cfg.fold)
     if args.failures:
         results["failures"] = _write_failures(res["failures"], loader, out_dir / "failures.csv")

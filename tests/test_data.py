@@ -210,3 +210,28 @@ def test_resume_yields_the_batches_it_would_have_had(tiny_synthetic):
     for e in expected:
         _same(e, next(got))
     assert state == {"epoch": 1, "batch": 2} and len(seen) == 5
+
+
+def test_a_new_dataset_is_one_registration(jacquard_dir, monkeypatch):
+    """Datasets by name (hrg_jax.data.registry): a dataset registered under a new name builds,
+    validates in a TrainConfig and gets its own splits and input checks, with no other edit."""
+    from hrg_jax.config import TrainConfig
+    from hrg_jax.data import JacquardSource, registry
+
+    def halves(source, split, fold, n_folds, seed):
+        idx = np.arange(len(source))
+        val = idx % 2 == (1 if split == "odd" else 0)
+        return idx[~val], idx[val], {"split": f"{split} views"}
+
+    monkeypatch.setitem(registry._REGISTRY, "views", registry.Dataset(
+        "views", open=JacquardSource, split=halves, splits=("odd", "even"), rgb_only=True))
+    train, val = build_dataset("views", jacquard_dir, input_mode="rgb", output_size=32, scan=False)
+    assert val.meta["split"] == "odd views" and len(train) == len(val) == 4
+    assert build_dataset("views", jacquard_dir, input_mode="rgb", output_size=32, split="even", scan=False)[1].indices.tolist() == [0, 2, 4, 6]
+    TrainConfig(dataset="views", data_dir=str(jacquard_dir), input="rgb").validate()
+    with pytest.raises(ValueError, match="takes --split odd or even"):
+        TrainConfig(dataset="views", data_dir=str(jacquard_dir), input="rgb", split="image").validate()
+    with pytest.raises(ValueError, match="RGB images only"):
+        TrainConfig(dataset="views", data_dir=str(jacquard_dir), input="d").validate()
+    with pytest.raises(ValueError, match="dataset kind must be one of"):
+        build_dataset("nonesuch", jacquard_dir)

@@ -145,3 +145,46 @@ def test_predicting_with_a_depth_model_imports_no_trainer_and_no_simulator(tmp_p
     out, bad, flags_kept = json.loads(res.stdout.splitlines()[-1])
     assert bad == [] and flags_kept
     assert all(row[1:] == [True, True] and row[0] <= 2 for row in out), out
+
+
+# The layers, bottom up, as module-level imports (function-level ones load on use): a module may
+# not import one of the packages named against its prefix.
+LAYERS = {
+    "hrg_jax.world": ("hrg_jax.data", "hrg_jax.models", "hrg_jax.loading", "hrg_jax.pipeline", "hrg_jax.train",
+                      "hrg_jax.evaluate", "hrg_jax.predict", "hrg_jax.zoo", "sim"),
+    "hrg_jax.data": ("hrg_jax.models", "hrg_jax.loading", "hrg_jax.pipeline", "hrg_jax.train", "hrg_jax.evaluate",
+                     "hrg_jax.predict", "hrg_jax.zoo", "sim"),
+    "hrg_jax.models": ("hrg_jax.data", "hrg_jax.loading", "hrg_jax.pipeline", "hrg_jax.train", "hrg_jax.evaluate",
+                       "hrg_jax.predict", "sim"),
+    "hrg_jax.zoo": ("hrg_jax.models", "hrg_jax.data", "hrg_jax.loading", "hrg_jax.train", "hrg_jax.evaluate",
+                    "hrg_jax.predict", "sim"),
+    "hrg_jax.loading": ("hrg_jax.pipeline", "hrg_jax.train", "hrg_jax.evaluate", "hrg_jax.predict", "sim"),
+    "hrg_jax.predict": ("hrg_jax.pipeline", "hrg_jax.train", "hrg_jax.evaluate", "hrg_jax.cv", "hrg_jax.ablate", "sim"),
+}
+
+
+def _top_level_imports(path: Path, modules: dict[str, Path]) -> list[tuple[str, int]]:
+    found = []
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names if a.name in modules]
+        elif isinstance(node, ast.ImportFrom) and node.module in modules and node.level == 0:
+            found += [(f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module, node.lineno)
+                      for a in node.names]
+    return found
+
+
+def test_the_layers_import_downwards() -> None:
+    """World below data and models, the zoo's table below the model loader, the loading core
+    below the predictor and the trainer (the zoo's and the data modules' command lines excepted:
+    `__main__` modules are entry points)."""
+    modules = _modules()
+    wrong = []
+    for m, p in modules.items():
+        if p.name == "__main__.py":
+            continue
+        for prefix, banned in LAYERS.items():
+            if m == prefix or m.startswith(prefix + "."):
+                wrong += [f"{p.relative_to(REPO_ROOT)}:{line}: {t}" for t, line in _top_level_imports(p, modules)
+                          if any(t == b or t.startswith(b + ".") for b in banned)]
+    assert not wrong, "imports against the layers:\n" + "\n".join(wrong)

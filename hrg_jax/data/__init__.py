@@ -17,33 +17,24 @@ from hrg_jax.data.jacquard import JacquardSource, split_by_object
 from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import input_channels, normalise_depth, normalise_rgb, protocol_crop_size
 from hrg_jax.data.scan import drop, scan_indices
-from hrg_jax.data.kinds import SPLITS, check_input_mode, resolve_split
+from hrg_jax.data import registry
+from hrg_jax.data.registry import check_input_mode, has_splits, resolve_split
 
-KINDS = ("synthetic", "jacquard", "cornell", "cornell_crops")
+# Every registered dataset (each module above registers its own: hrg_jax.data.registry).
+KINDS = registry.names()
 __all__ = ["DatasetError", "RawSample", "CornellSource", "CornellCropsSource", "JacquardSource", "GraspDataset", "Loader",
            "build_dataset", "open_source", "cornell_folds", "split_by_object", "input_channels",
-           "normalise_depth", "normalise_rgb", "resolve_split", "KINDS", "SPLITS"]
+           "normalise_depth", "normalise_rgb", "resolve_split", "has_splits", "registry", "KINDS"]
 
 
 def open_source(kind: str, data_dir: str | Path | None, *, depth: str = "perfect",
                 skip_bad: bool = False) -> JacquardSource | CornellSource | CornellCropsSource:
-    """A dataset reader; ``synthetic`` reads a generated set (hrg_jax.data.synthetic, Jacquard format)."""
-    if kind == "cornell":
-        return CornellSource(_need(data_dir, kind), skip_bad)
-    if kind == "cornell_crops":
-        return CornellCropsSource(_need(data_dir, kind), skip_bad)
-    if kind in ("jacquard", "synthetic"):
-        return JacquardSource(_need(data_dir, kind), depth, skip_bad)
-    raise ValueError(f"dataset kind must be one of {KINDS}, got {kind!r}")
-
-
-def _need(data_dir: str | Path | None, kind: str) -> Path:
-    """The data folder, or a clear error when a real dataset was asked for without one."""
+    """A dataset reader (hrg_jax.data.registry); ``synthetic`` reads a generated set
+    (hrg_jax.data.synthetic, Jacquard format)."""
+    ds = registry.get(kind)
     if data_dir is None:
-        hint = ("generate one with python -m hrg_jax.data.synthetic --out DIR" if kind == "synthetic" else
-                "it cannot be downloaded here; leave --dataset unset to use the built-in synthetic data")
-        raise ValueError(f"--dataset {kind} needs a data folder ({hint})")
-    return Path(data_dir)
+        raise ValueError(f"--dataset {kind} needs a data folder ({ds.missing_hint})")
+    return ds.open(Path(data_dir), depth, skip_bad)
 
 
 def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *, input_mode: str = "rgbd",
@@ -60,7 +51,7 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
     resolution, centred on the image (``crop='label_center'``: on the labels, which leaks).
     Cornell crops (RGB only): blocks of consecutive image ids, ``split`` = ``fixed`` (90/10) or
     ``image`` (fold ``fold`` of ``n_folds``, seeded), the whole crop resized. ``split='auto'``:
-    the dataset's default (hrg_jax.data.kinds.SPLITS). ``crop_size`` > 0 takes that window
+    the dataset's default (hrg_jax.data.registry). ``crop_size`` > 0 takes that window
     instead, resized to ``output_size``. ``scan``: check every
     sample's files first (hrg_jax.data.scan): bad ones raise, or are dropped under ``skip_bad``.
     ``level_depth``: the depth's table plane removed (hrg_jax.data.preprocess.level_depth).
@@ -69,15 +60,8 @@ def build_dataset(kind: str = "synthetic", data_dir: str | Path | None = None, *
     check_input_mode(kind, input_mode)
     src = open_source(kind, data_dir, depth=depth, skip_bad=skip_bad)
     meta = {"dataset": kind, "data_dir": str(getattr(src, "root", data_dir))}
-    if kind == "cornell":
-        train_idx, val_idx = cornell_folds(src, n_folds, split, seed)[fold]
-        meta.update(split=f"{split}-wise", fold=fold, n_folds=n_folds)
-    elif kind == "cornell_crops":
-        train_idx, val_idx = crop_splits(src.ids, split, fold, n_folds, seed)
-        meta.update(split=f"{split} blocks of consecutive image ids", fold=fold, n_folds=n_folds)
-    else:
-        train_idx, val_idx = split_by_object(src.objects)
-        meta.update(split="object folders 90/10", depth=depth)
+    train_idx, val_idx, how = registry.get(kind).split(src, split, fold, n_folds, seed)
+    meta.update(how)
     if scan:
         bad = scan_indices(src, np.concatenate([train_idx, val_idx]), rgb=input_mode != "d", depth=input_mode != "rgb")
         train_idx, val_idx = drop(train_idx, bad), drop(val_idx, bad)

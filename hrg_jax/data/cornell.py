@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from hrg_jax.data.base import BadLog, DatasetError, RawSample, check_image_file, read_depth, read_rgb, skip_or_raise
+from hrg_jax.data.registry import Dataset, register
 from hrg_jax.grasp import corners_to_rect
 
 log = logging.getLogger("hrg_jax.data")
@@ -145,3 +146,15 @@ def cornell_folds(source: CornellSource, n_folds: int = 5, mode: str = "image",
         raise ValueError(f"mode must be 'image' or 'object', got {mode!r}")
     return [(np.sort(np.concatenate([f for j, f in enumerate(folds) if j != k])), np.sort(folds[k]))
             for k in range(n_folds)]
+
+
+def _split(source: CornellSource, split: str, fold: int, n_folds: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    train, val = cornell_folds(source, n_folds, split, seed)[fold]
+    return train, val, {"split": f"{split}-wise", "fold": fold, "n_folds": n_folds}
+
+
+# Cornell: 5 folds, seeded, of shuffled images or whole objects; a window of image_size px at
+# native resolution (docs/DATA.md). Scale: a plane fitted to the real range images gives a
+# 625-657 px focal length, and the grasp centres lie about 1.0 m from the camera.
+CORNELL = register(Dataset("cornell", open=lambda root, depth, skip_bad: CornellSource(root, skip_bad), split=_split,
+                           splits=("image", "object"), native_window=True, m_per_px=1.6e-3))

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hrg_jax.data.base import BadLog, DatasetError, RawSample, check_image_file, parse_numbers, read_rgb, skip_or_raise
+from hrg_jax.data.registry import Dataset, register
 from hrg_jax.grasp import wrap_angle
 
 _NAME = re.compile(r"^pcd(\d+)r_preprocessed_(\d+)\.txt$")
@@ -127,3 +128,21 @@ def crop_splits(ids: np.ndarray, split: str = "fixed", fold: int = 0, n_folds: i
     else:
         raise ValueError(f"Cornell crops split must be 'fixed', 'image' or 'cv', got {split!r}")
     return idx[~val], idx[val]
+
+
+def _split(source: CornellCropsSource, split: str, fold: int, n_folds: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    train, val = crop_splits(source.ids, split, fold, n_folds, seed)
+    return train, val, {"split": f"{split} blocks of consecutive image ids", "fold": fold, "n_folds": n_folds}
+
+
+# The crops are windows of full Cornell frames (docs/DATA.md "Cornell RGB crops"): the
+# preprocessing takes the frame's centre, rotates and shifts it, and resizes a 321 px window to
+# the crop's 224 px. A model trained on crops sees a full frame at its own scale through a
+# centred window of that many frame pixels (the full-frame protocol of paper §IV-C).
+CROP_PX = 224
+CROP_FRAME = {"dataset": "cornell", "shape": [480, 640], "window": 321}
+CORNELL_CROPS = register(Dataset(
+    "cornell_crops", open=lambda root, depth, skip_bad: CornellCropsSource(root, skip_bad), split=_split,
+    # blocks of consecutive image ids: 90/10, 5 folds of all, or 5 folds of the 90 (recipe choice)
+    splits=("fixed", "image", "cv"), rgb_only=True,
+    m_per_px=1.6e-3 * CROP_FRAME["window"] / CROP_PX, frame=CROP_FRAME, crop_px=CROP_PX))

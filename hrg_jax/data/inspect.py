@@ -18,7 +18,7 @@ import numpy as np
 
 from hrg_jax.data import open_source
 from hrg_jax.data.base import DatasetError
-from hrg_jax.data.kinds import RGB_ONLY
+from hrg_jax.data import registry
 from hrg_jax.data.preprocess import prepare, protocol_crop_size
 from hrg_jax.grasp import decode_batch, draw_targets
 from hrg_jax.metrics import grasp_correct
@@ -52,7 +52,7 @@ def inspect_dataset(data_dir: str | Path, dataset: str = "jacquard", *, depth: s
     """Summary dict: n_samples, n_grasps, n_bad, bad, sizes, depth range, roundtrip_accuracy."""
     src = open_source(dataset, data_dir, depth=depth, skip_bad=True)
     crop_size = protocol_crop_size(dataset, size, crop_size)
-    has_depth = dataset not in RGB_ONLY
+    has_depth = not registry.get(dataset).rgb_only
     sizes: dict[str, int] = {}
     counts, dmin, dmax, rect_sets, names = [], np.inf, -np.inf, [], []
     for i in range(len(src)):
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> dict:
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_dir", type=Path)
-    ap.add_argument("--dataset", choices=["jacquard", "cornell", "cornell_crops"], default="jacquard")
+    ap.add_argument("--dataset", choices=[n for n in registry.names() if n != "synthetic"], default="jacquard")
     ap.add_argument("--depth", choices=["perfect", "stereo"], default="perfect")
     ap.add_argument("--size", type=int, default=224, help="training resolution of the round trip")
     ap.add_argument("--crop-size", type=int, default=None)

@@ -7,6 +7,7 @@ import numpy as np
 
 from hrg_jax.data.base import (BadLog, DatasetError, RawSample, check_image_file, parse_numbers, read_depth, read_gray, read_rgb,
                                skip_or_raise, write_depth, write_mask, write_rgb)
+from hrg_jax.data.registry import Dataset, register
 
 DEPTH_SUFFIX = {"perfect": "_perfect_depth.tiff", "stereo": "_stereo_depth.tiff"}
 
@@ -141,3 +142,18 @@ def write_sample(folder: Path, name: str, rgb: np.ndarray | None, depth: np.ndar
         write_mask(folder / f"{name}_mask.png", mask)
     (folder / f"{name}_grasps.txt").write_bytes(format_grasps(rects).encode("ascii"))
 
+
+
+def _split(source: JacquardSource, split: str, fold: int, n_folds: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    train, val = split_by_object(source.objects)
+    return train, val, {"split": "object folders 90/10", "depth": source.depth_kind}
+
+
+# Jacquard: one fixed 90/10 split by object folder, the whole image resized. Scale: the jaw
+# sizes of the sample labels cluster at 12.7 px x (1, 2, 3, 4, 6); the 1 cm unit is an
+# assumption (docs/DATA.md).
+JACQUARD = register(Dataset("jacquard", open=JacquardSource, split=_split, m_per_px=0.79e-3))
+# The built-in data: written in Jacquard's format by hrg_jax.data.synthetic (its own module
+# imports MuJoCo, so it registers here); its pixel scale is recorded per generated set.
+SYNTHETIC = register(Dataset("synthetic", open=JacquardSource, split=_split,
+                             missing_hint="generate one with python -m hrg_jax.data.synthetic --out DIR"))

@@ -15,6 +15,7 @@ import numpy as np
 
 from hrg_jax.data.augment import IDENTITY, Augmentation, crop_resize, jitter_colour, rot90_image, rot90_rects, \
     warp_image, warp_rects, window_rects, zoom_window
+from hrg_jax.data import registry
 from hrg_jax.inputs import INPUT_MODES
 
 log = logging.getLogger("hrg_jax.data")
@@ -103,31 +104,16 @@ def fill_depth_holes(depth: Any, xp: Any = np) -> Any:
 def protocol_crop_size(dataset: str, image_size: int, crop_size: int | None = None) -> int | None:
     """The input window (px of the source image) of a dataset's published protocol.
 
-    Cornell: a window of ``image_size`` pixels at the image's native resolution, not resized
-    (how GG-CNN, GR-ConvNet and HRG-Net evaluate, and the scale their Cornell weights expect;
-    docs/DATA.md). Jacquard and the built-in data: the whole image (its shorter side), resized
-    to ``image_size``. An explicit ``crop_size`` (> 0) wins: that window, resized.
+    Cornell (``native_window`` in hrg_jax.data.registry): a window of ``image_size`` pixels at
+    the image's native resolution, not resized (how GG-CNN, GR-ConvNet and HRG-Net evaluate,
+    and the scale their Cornell weights expect; docs/DATA.md). Jacquard, the Cornell crops and
+    the built-in data: the whole image (its shorter side), resized to ``image_size``. An
+    explicit ``crop_size`` (> 0) wins: that window, resized.
     """
     if crop_size:
         return int(crop_size)
-    return int(image_size) if dataset == "cornell" else None  # Cornell crops: the whole crop
-
-
-# The Cornell crops are windows of full Cornell frames (docs/DATA.md "Cornell RGB crops"): the
-# preprocessing takes the frame's centre, rotates and shifts it, and resizes a 321 px window to
-# the crop's 224 px. A model trained on crops sees a full frame at its own scale through a
-# centred window of that many frame pixels (the full-frame protocol of paper §IV-C).
-CROP_PX = 224
-CROP_FRAME = {"dataset": "cornell", "shape": [480, 640], "window": 321}
-
-
-# Pixel scales of the real datasets at their objects (m per native pixel), so a model trained on
-# other data (built-in) sees real images at its own scale; estimates, docs/DATA.md says how:
-# Cornell: a plane fitted to the real range images gives a 625-657 px focal length, and the
-# grasp centres lie about 1.0 m from the camera. Jacquard: the jaw sizes of the sample labels
-# cluster at 12.7 px x (1, 2, 3, 4, 6); the 1 cm unit is an assumption (docs/DATA.md).
-# Cornell crops: a 321 px window of a Cornell frame resized to 224 px (docs/DATA.md).
-REAL_M_PER_PX = {"cornell": 1.6e-3, "jacquard": 0.79e-3, "cornell_crops": 1.6e-3 * CROP_FRAME["window"] / CROP_PX}
+    ds = registry.find(dataset)
+    return int(image_size) if ds is not None and ds.native_window else None
 
 
 def scale_window(image_size: int, m_per_px: float, source_m_per_px: float) -> int:
@@ -138,33 +124,40 @@ def scale_window(image_size: int, m_per_px: float, source_m_per_px: float) -> in
 
 def matched_crop_size(dataset: str, image_size: int, m_per_px: float | None,
                       frame: dict | None = None) -> int | None:
-    """The window of a real dataset whose pixel scale, resized to ``image_size``, matches a
-    model trained at ``m_per_px`` (metres per input pixel); None where no scale is known.
-    ``frame`` (model.json ``preprocess.frame``): the exact window of that dataset's frames
-    (a model trained on the Cornell crops, shown Cornell frames), which wins over the scale."""
+    """The window of a real dataset whose pixel scale (the registry's estimate, docs/DATA.md),
+    resized to ``image_size``, matches a model trained at ``m_per_px`` (metres per input pixel);
+    None where no scale is known. ``frame`` (model.json ``preprocess.frame``): the exact window
+    of that dataset's frames (a model trained on the Cornell crops, shown Cornell frames), which
+    wins over the scale."""
     if frame is not None and frame.get("dataset") == dataset:
         return int(frame["window"])
-    if m_per_px is None or dataset not in REAL_M_PER_PX:
+    ds = registry.find(dataset)
+    if m_per_px is None or ds is None or ds.m_per_px is None:
         return None
-    return scale_window(image_size, m_per_px, REAL_M_PER_PX[dataset])
+    return scale_window(image_size, m_per_px, ds.m_per_px)
 
 
-def crops_frame(image_size: int, crop_size: int | None = None) -> tuple[dict, float]:
-    """(the frame record, metres per input pixel) of a model trained on the Cornell crops whose
-    input is a ``crop_size`` window of the crop (None: the whole 224 px crop) resized to
-    ``image_size``: the centred window of a Cornell frame that shows the same pixel scale."""
-    window = crop_size or CROP_PX
-    frame = {**CROP_FRAME, "window": int(round(CROP_FRAME["window"] * window / CROP_PX))}
-    return frame, REAL_M_PER_PX["cornell_crops"] * window / image_size
+def frame_of_crops(dataset: str, image_size: int, crop_size: int | None = None) -> tuple[dict, float] | None:
+    """(the frame record, metres per input pixel) of a model trained on a dataset of crops cut
+    from full frames (the registry's ``frame``: the Cornell crops) whose input is a
+    ``crop_size`` window of the crop (None: the whole crop) resized to ``image_size``: the
+    centred window of a frame that shows the same pixel scale. None for other datasets."""
+    ds = registry.find(dataset)
+    if ds is None or ds.frame is None:
+        return None
+    window = crop_size or ds.crop_px
+    frame = {**ds.frame, "window": int(round(ds.frame["window"] * window / ds.crop_px))}
+    return frame, ds.m_per_px * window / image_size
 
 
 def frame_record(pre: dict | None) -> dict | None:
     """The full-frame window of a model's ``preprocess`` record: its ``frame``, or for a
-    Cornell-crops model exported before the record existed, the one its input implies."""
+    crops model exported before the record existed, the one its input implies."""
     pre = pre or {}
-    if pre.get("frame") is not None or pre.get("dataset") != "cornell_crops":
-        return pre.get("frame")
-    return crops_frame(int(pre["image_size"]), pre.get("crop_size"))[0]
+    if pre.get("frame") is not None:
+        return pre["frame"]
+    found = frame_of_crops(str(pre.get("dataset")), int(pre.get("image_size") or 1), pre.get("crop_size"))
+    return None if found is None else found[0]
 
 
 def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = "center",
@@ -179,8 +172,9 @@ def preprocess_spec(dataset: str, input_mode: str, image_size: int, crop: str = 
     ``level_depth: true``; absent means not (every model before the option)."""
     spec = {"dataset": dataset, "input": input_mode, "image_size": int(image_size), "crop": crop,
             "crop_size": protocol_crop_size(dataset, image_size, crop_size)}
-    if dataset == "cornell_crops" and m_per_px is None:
-        spec["frame"], m_per_px = crops_frame(image_size, crop_size or None)
+    crops = frame_of_crops(dataset, image_size, crop_size or None) if m_per_px is None else None
+    if crops is not None:
+        spec["frame"], m_per_px = crops
     if m_per_px is not None:
         spec["m_per_px"] = float(m_per_px)
     if level:
