@@ -20,8 +20,9 @@ import numpy as np  # noqa: E402
 from hrg_jax import models  # noqa: E402
 from hrg_jax.config import TrainConfig  # noqa: E402
 from hrg_jax.machine import machine_line  # noqa: E402
-from hrg_jax.train import TRAIN_KEYS, Placement, init_state, make_optimizer, make_train_step, state_to_tree, \
-    tree_to_state  # noqa: E402
+from hrg_jax.eval_pass import TRAIN_KEYS  # noqa: E402
+from hrg_jax.placement import Placement  # noqa: E402
+from hrg_jax.train import init_state, make_optimizer, make_train_step, state_to_tree, tree_to_state  # noqa: E402
 from hrg_jax.runtime import configure_xla  # noqa: E402
 
 

@@ -149,7 +149,9 @@ def score_decodings(workdir: Path, decodings: list[dict[str, float]]) -> list[di
     from hrg_jax.grasp import decode_batch
     from hrg_jax.metrics import grasp_correct
     from hrg_jax.pipeline import make_split_loader
-    from hrg_jax.train import MAPS, Placement, eval_batches
+    from hrg_jax.eval_pass import eval_batches
+    from hrg_jax.losses import MAPS
+    from hrg_jax.placement import Placement
 
     spec, module, variables, _ = load_model(workdir)
     cfg = load_config(workdir)

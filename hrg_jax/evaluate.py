@@ -22,14 +22,16 @@ from hrg_jax import models
 from hrg_jax.config import TrainConfig
 from hrg_jax.data import KINDS, has_splits, resolve_split
 from hrg_jax.data.preprocess import frame_record, matched_crop_size, protocol_crop_size
+from hrg_jax.eval_pass import eval_batches
 from hrg_jax.failures import failure_rows
 from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.loading import load_model
+from hrg_jax.losses import MAPS
 from hrg_jax.metrics import grasp_correct
-from hrg_jax.pipeline import make_split_loader
+from hrg_jax.pipeline import make_split_loader, write_bad_log
+from hrg_jax.placement import Placement
 from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, enable_onednn, resolve_precision, \
     use_compile_cache
-from hrg_jax.train import MAPS, Placement, eval_batches, write_bad_log
 
 
 def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE) -> Any:

@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from hrg_jax import distributed
 from hrg_jax.config import TrainConfig
 from hrg_jax.data import Loader, build_dataset, synthetic
 from hrg_jax.world.config import SceneConfig, kinds_from_spec
@@ -121,3 +124,16 @@ def _pixel_scale(data_dir: Path, output_size: int) -> float | None:
     scale = info.get("m_per_px")
     # m/px of the written images; inputs are the whole image resized to output_size.
     return None if not scale else scale["median"] * info["render"]["size"] / output_size
+
+
+def write_bad_log(out_dir: Path, *loaders: Any) -> list[dict]:
+    """WORKDIR/bad_samples.json: every sample or line skipped under --skip-bad (scan and run);
+    returns them as {file, line, reason} (empty and no file when nothing was skipped)."""
+    entries: dict[tuple, dict] = {}
+    for loader in loaders:
+        bad = getattr(getattr(getattr(loader, "dataset", None), "source", None), "bad", None)
+        for e in (bad.summary() if bad is not None else []):
+            entries[(e["file"], e["line"])] = e
+    if entries and distributed.is_main():  # one writer when several processes share the workdir
+        (out_dir / "bad_samples.json").write_text(json.dumps(list(entries.values()), indent=1) + "\n")
+    return list(entries.values())

@@ -1,4 +1,5 @@
-"""The training core: a pure jitted train step, evaluation step, and the resumable loop.
+"""The training core: a pure jitted train step and the resumable loop (the loss:
+hrg_jax.losses; the validation pass: hrg_jax.eval_pass; the device mesh: hrg_jax.placement).
 
 train_step: (state, batch) -> (state, metrics), jitted with the state donated; batches are
 sharded over a 1-D device mesh ('data'), the state replicated, so the same code runs on one
@@ -18,7 +19,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,25 +29,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from hrg_jax import distributed, models
 from hrg_jax.checkpoint import RunCheckpoints
 from hrg_jax.config import TrainConfig, parse_args
 from hrg_jax.data.loader import Loader
 from hrg_jax.data.preprocess import preprocess_spec
-from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.loading import write_preprocess
-from hrg_jax.metrics import grasp_correct
-from hrg_jax.pipeline import make_loaders, training_pixel_scale
+from hrg_jax.eval_pass import TRAIN_KEYS, evaluate_loader, make_eval_step
+from hrg_jax.losses import MAPS, maps_loss
+from hrg_jax.pipeline import make_loaders, training_pixel_scale, write_bad_log
+from hrg_jax.placement import Placement, any_process
 from hrg_jax.runtime import configure_xla, use_compile_cache
 
 log = logging.getLogger("hrg_jax.train")
-
-MAPS = ("pos", "cos", "sin", "width")
-TRAIN_KEYS = ("image",) + MAPS
-EVAL_KEYS = TRAIN_KEYS + ("grasps", "grasps_valid")
-
 
 class NonFiniteLossError(RuntimeError):
     """The loss became NaN or infinite; the last good checkpoint is kept."""
@@ -80,34 +76,6 @@ def init_state(module: Any, tx: optax.GradientTransformation, key: jax.Array, in
     return TrainState(jnp.zeros((), jnp.int32), params, variables.get("batch_stats", {}), tx.init(params))
 
 
-def _pixel_loss(diff: jax.Array, kind: str) -> jax.Array:
-    if kind == "mse":
-        return diff**2
-    absd = jnp.abs(diff)
-    return jnp.where(absd < 1.0, 0.5 * diff**2, absd - 0.5)
-
-
-def map_loss(pred: jax.Array, target: jax.Array, kind: str, mask: jax.Array | None = None) -> jax.Array:
-    """Mean per-pixel loss of one map: squared error (paper eq. 2) or smooth-L1 (authors' code);
-    with ``mask``, the mean over the masked pixels only (0 where none is)."""
-    per_pixel = _pixel_loss(pred - target, kind)
-    if mask is None:
-        return jnp.mean(per_pixel)
-    mask = mask.astype(per_pixel.dtype)
-    return jnp.sum(per_pixel * mask) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
-def maps_loss(out: Mapping[str, jax.Array], batch: Mapping[str, jax.Array], kind: str,
-              width_loss: str = "all") -> dict[str, jax.Array]:
-    """The loss of each map. ``width_loss="grasp"`` regresses the opening only on the pixels
-    whose Q target is positive (the only ones the decoder reads it at), instead of on every
-    pixel, where the background's zeros pull the openings of a grasp region's edge down."""
-    parts = {k: map_loss(out[k], batch[k], kind) for k in MAPS if k != "width"}
-    mask = batch["pos"] > 0 if width_loss == "grasp" else None
-    parts["width"] = map_loss(out["width"], batch["width"], kind, mask)
-    return parts
-
-
 def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str, width_loss: str = "all") -> Callable:
     """The pure step `(state, batch) -> (state, metrics)`; the loss sums the four maps."""
 
@@ -128,79 +96,6 @@ def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str, wi
         return new_state, metrics
 
     return step
-
-
-def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDTH_SCALE,
-                   width_loss: str = "all") -> Callable:
-    """The pure evaluation step: losses and per-image top-1 / top-n correctness."""
-
-    def step(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
-        out = module.apply(variables, batch["image"], train=False)
-        dec = decode_batch(out, max_grasps=top_n, width_scale=width_scale)
-        gt, gv = batch["grasps"], batch["grasps_valid"]
-        top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)
-        topn = grasp_correct(dec.rects, dec.valid, gt, gv)
-        # the training loss, one value an image
-        per_image = jax.vmap(lambda o, b: sum(maps_loss(o, b, loss, width_loss).values()))
-        losses = per_image({k: out[k] for k in MAPS}, {k: batch[k] for k in MAPS})
-        return {"top1": top1, "topn": topn, "loss": losses}
-
-    return step
-
-
-@dataclass
-class Placement:
-    """A 1-D device mesh: batches sharded over 'data', state replicated."""
-
-    mesh: Mesh
-
-    @classmethod
-    def create(cls, num_devices: int = 0) -> "Placement":
-        """Mesh over the first `num_devices` devices (0: all; every process's after
-        `jax.distributed.initialize`, ordered by process so each holds a contiguous block)."""
-        devices = sorted(jax.devices(), key=lambda d: (d.process_index, d.id))
-        if num_devices:
-            if num_devices > len(devices):
-                raise ValueError(f"--num-devices {num_devices}: only {len(devices)} devices")
-            if jax.process_count() > 1 and num_devices != len(devices):
-                raise ValueError(f"--num-devices {num_devices}: with {jax.process_count()} processes the mesh "
-                                 f"spans all {len(devices)} devices; use --num-devices 0")
-            devices = devices[:num_devices]
-        return cls(Mesh(np.asarray(devices), ("data",)))
-
-    @property
-    def size(self) -> int:
-        """Number of devices."""
-        return self.mesh.size
-
-    @property
-    def replicated(self) -> NamedSharding:
-        """Sharding of the state."""
-        return NamedSharding(self.mesh, PartitionSpec())
-
-    @property
-    def batch(self) -> NamedSharding:
-        """Sharding of batch arrays (leading axis over 'data')."""
-        return NamedSharding(self.mesh, PartitionSpec("data"))
-
-    def put_batch(self, batch: Mapping[str, np.ndarray], keys: Iterable[str]) -> dict[str, jax.Array]:
-        """Global host batch -> sharded device arrays; each process places only the rows its
-        own devices hold (every process holds the same seeded global batch)."""
-        return {k: _put_global(np.asarray(batch[k]), self.batch) for k in keys}
-
-
-def _put_global(a: np.ndarray, sharding: NamedSharding) -> jax.Array:
-    """A global array from a host array that every process holds whole: local shards only."""
-    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
-
-
-def _any_process(flag: bool) -> bool:
-    """True on every process when `flag` is true on any (stop decisions must not diverge)."""
-    if jax.process_count() == 1:
-        return flag
-    from jax.experimental import multihost_utils
-
-    return bool(np.max(multihost_utils.process_allgather(np.int32(flag))))
 
 
 def state_to_tree(state: TrainState) -> dict[str, Any]:
@@ -238,41 +133,6 @@ class _Interrupt:
     def __exit__(self, *exc: Any) -> None:
         for sig, old in self._old.items():
             signal.signal(sig, old)
-
-
-def eval_batches(loader: Iterable[Mapping[str, np.ndarray]], placement: Placement,
-                 batch_size: int) -> Iterator[tuple[Mapping[str, np.ndarray], int, dict[str, jax.Array]]]:
-    """(host batch, real count, device batch padded to batch_size) for each batch of an
-    evaluation loader: fixed shapes, so the last short batch does not recompile."""
-    seen = False
-    for batch in loader:
-        seen = True
-        count = len(batch["image"])
-        padded = {k: _pad(np.asarray(batch[k]), batch_size) for k in EVAL_KEYS}
-        yield batch, count, placement.put_batch(padded, EVAL_KEYS)
-    if not seen:
-        raise ValueError("the evaluation split is empty")
-
-
-def evaluate_loader(eval_step: Callable, variables: Any, loader: Iterable[Mapping[str, np.ndarray]],
-                    placement: Placement, batch_size: int) -> dict[str, float]:
-    """Top-1 / top-n accuracy and loss over an unaugmented loader (last batch padded, masked)."""
-    top1, topn, losses, n = 0, 0, 0.0, 0
-    for _, count, dev in eval_batches(loader, placement, batch_size):
-        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:count], eval_step(variables, dev))
-        top1 += int(out["top1"].sum())
-        topn += int(out["topn"].sum())
-        losses += float(out["loss"].sum())
-        n += count
-    return {"accuracy": top1 / n, "accuracy_topn": topn / n, "loss": losses / n, "n_images": n}
-
-
-def _pad(a: np.ndarray, size: int) -> np.ndarray:
-    """Pad the leading axis to `size` with zeros (fixed shapes: no recompiles)."""
-    if len(a) == size:
-        return a
-    pad = np.zeros((size - len(a),) + a.shape[1:], a.dtype)
-    return np.concatenate([a, pad])
 
 
 def _json_safe(x: Any) -> Any:
@@ -448,7 +308,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                                         img_s=f"{len(batch['image']) / (time.perf_counter() - t0):.1f}")
                         bar.update(1)
                     stop = bool(cfg.max_steps and step >= cfg.max_steps)
-                    interrupt.requested = _any_process(interrupt.requested)  # all processes save together
+                    interrupt.requested = any_process(interrupt.requested)  # all processes save together
                     if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or interrupt.requested or stop:
                         save()
                     if interrupt.requested or stop:
@@ -511,19 +371,6 @@ def pretrained_variables(cfg: TrainConfig, tree: Mapping[str, Any]) -> dict[str,
 def _flat_shapes(tree: Any) -> dict[str, tuple[int, ...]]:
     leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
     return {jax.tree_util.keystr(k): tuple(np.shape(v)) for k, v in leaves}
-
-
-def write_bad_log(out_dir: Path, *loaders: Any) -> list[dict]:
-    """WORKDIR/bad_samples.json: every sample or line skipped under --skip-bad (scan and run);
-    returns them as {file, line, reason} (empty and no file when nothing was skipped)."""
-    entries: dict[tuple, dict] = {}
-    for loader in loaders:
-        bad = getattr(getattr(getattr(loader, "dataset", None), "source", None), "bad", None)
-        for e in (bad.summary() if bad is not None else []):
-            entries[(e["file"], e["line"])] = e
-    if entries and distributed.is_main():  # one writer when several processes share the workdir
-        (out_dir / "bad_samples.json").write_text(json.dumps(list(entries.values()), indent=1) + "\n")
-    return list(entries.values())
 
 
 def _progress(total: int, start: int, desc: str, quiet: bool) -> Any:

@@ -276,7 +276,7 @@ def test_width_loss_grasp_regresses_the_opening_only_where_q_is_positive() -> No
     whatever the width map says elsewhere; the default is the paper's mean over every pixel."""
     import jax.numpy as jnp
 
-    from hrg_jax.train import maps_loss
+    from hrg_jax.losses import maps_loss
 
     rng = np.random.default_rng(0)
     pos = np.zeros((2, 8, 8), np.float32)
