@@ -10,7 +10,7 @@ from typing import Any
 
 from hrg_jax.data import registry
 from hrg_jax.data.registry import check_input_mode, resolve_split
-from hrg_jax.world.config import kinds_from_spec
+from hrg_jax.world.scene_config import kinds_from_spec
 
 # The built-in data that transfers to real depth images (docs/DATA.md, "Where Cornell transfer
 # is lost"): cameras tilted up to 70 deg (Cornell's ~55 well inside), lenses of 20-70 deg with
@@ -180,7 +180,7 @@ class TrainConfig:
     # open fingers, not the contacts; human labels such as Cornell's are wider (docs/DATA.md)
     synthetic_label_margin: float = 0.008
     # Object kinds: all (primitives + irregular) | primitives | irregular | meshes (only those of
-    # --synthetic-meshes) | a comma list of kinds (hrg_jax.world.config.KINDS, "mesh", "mesh:NAME").
+    # --synthetic-meshes) | a comma list of kinds (hrg_jax.world.scene_config.KINDS, "mesh", "mesh:NAME").
     synthetic_kinds: str = "all"
     synthetic_meshes: str | None = None  # a folder of OBJ/STL/PLY meshes or object folders (e.g. YCB, EGAD) to add
     # fit: each mesh object's longest side drawn in 4-10 cm; file: the file's own size, in metres

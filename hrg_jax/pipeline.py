@@ -12,7 +12,7 @@ import numpy as np
 from hrg_jax import distributed
 from hrg_jax.config import TrainConfig
 from hrg_jax.data import Loader, build_dataset, synthetic
-from hrg_jax.world.config import SceneConfig, kinds_from_spec
+from hrg_jax.world.scene_config import SceneConfig, kinds_from_spec
 
 log = logging.getLogger("hrg_jax.pipeline")
 

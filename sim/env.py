@@ -12,9 +12,9 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from hrg_jax.world import grasps, scenes
+from hrg_jax.world import antipodal, scenes
 from hrg_jax.world.geometry import hull_mass, hull_planes
-from hrg_jax.world.config import SceneConfig
+from hrg_jax.world.scene_config import SceneConfig
 from sim import controller, robot, tasks
 
 
@@ -338,7 +338,7 @@ def oracle_grasp(obj: Any, cfg: Any) -> np.ndarray:
 
 def _best_grasp(obj: Any, cfg: Any, mesh: bool) -> np.ndarray:
     """oracle_grasp's choice among the labeller's grasps of obj alone, in obj's frame."""
-    g = grasps.grasp_candidates(scenes.Scene((obj,), cfg))
+    g = antipodal.grasp_candidates(scenes.Scene((obj,), cfg))
     if len(g) == 0:
         return np.full(5, np.nan)
     c, s = np.cos(obj.yaw), np.sin(obj.yaw)

@@ -127,7 +127,7 @@ def sweep_configs(args: argparse.Namespace) -> list[Any]:
         if not args.objects_dir:
             return [E.SimConfig(kinds=parse_kinds(args.kinds), **common)]
         from hrg_jax.world import shapes
-        from hrg_jax.world.config import SceneConfig
+        from hrg_jax.world.scene_config import SceneConfig
 
         names = shapes.library_names(SceneConfig(mesh_dir=args.objects_dir, mesh_max_parts=64))
         if args.object_names:

@@ -37,7 +37,7 @@ def test_angle_sign_puts_fingertips_off_the_object(jacquard_dir):
 
 
 def test_real_targets_round_trip_100_percent(jacquard_dir):
-    from hrg_jax.data.inspect import inspect_dataset
+    from hrg_jax.data.check import inspect_dataset
 
     summary = inspect_dataset(jacquard_dir, "jacquard")
     assert summary["n_samples"] == 8 and summary["n_bad"] == 0

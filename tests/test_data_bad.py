@@ -10,7 +10,7 @@ import pytest
 from hrg_jax.data import DatasetError, GraspDataset, JacquardSource, Loader
 from hrg_jax.data.base import write_depth, write_rgb
 from hrg_jax.data.cornell import parse_rects
-from hrg_jax.data.inspect import inspect_dataset
+from hrg_jax.data.check import inspect_dataset
 
 GOOD = "30.0;20.0;10.0;12.0;6.0\r\n25.0;22.0;-40.0;10.0;5.0\r\n"
 
@@ -174,7 +174,7 @@ def test_train_and_evaluate_with_skip_bad_record_what_they_skipped(bad_root, tmp
 
 
 def test_inspect_exit_status_follows_skip_bad(bad_root, capsys):
-    from hrg_jax.data.inspect import main as inspect_main
+    from hrg_jax.data.check import main as inspect_main
 
     args = [str(bad_root), "--dataset", "jacquard", "--size", "16", "--no-roundtrip"]
     with pytest.raises(SystemExit, match="4 bad files or lines"):

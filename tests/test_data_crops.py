@@ -18,7 +18,7 @@ from hrg_jax.data import DatasetError, build_dataset
 from hrg_jax.data.augment import sample_affine, warp_image, warp_rects
 from hrg_jax.data.base import write_rgb
 from hrg_jax.data.cornell_crops import CornellCropsSource, class_angle, crop_splits, parse_crop_rects
-from hrg_jax.data.inspect import inspect_dataset
+from hrg_jax.data.check import inspect_dataset
 
 
 @pytest.fixture(scope="module")

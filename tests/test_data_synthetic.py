@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from hrg_jax.world import config as wconfig  # noqa: E402
+from hrg_jax.world import scene_config as wconfig  # noqa: E402
 from hrg_jax.data import synthetic  # noqa: E402
 from hrg_jax.data.jacquard import JacquardSource  # noqa: E402
 

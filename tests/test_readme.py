@@ -16,7 +16,7 @@ from conftest import REPO_ROOT, SHARED_DATA
 README = REPO_ROOT / "README.md"
 # Commands cheap enough to run here (seconds each on the real samples); every other command's
 # flags are parsed by its own argument parser without running it.
-RUN = ("hrg_jax.convert", "hrg_jax.predict", "exported/loader.py", "hrg_jax.data.inspect")
+RUN = ("hrg_jax.convert", "hrg_jax.predict", "exported/loader.py", "hrg_jax.data.check")
 # Run each CLI up to its first parse_args, in one process (imports are paid once): print the
 # commands whose flags argparse refused, with its message.
 PARSE_ONLY = r"""

@@ -6,7 +6,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from hrg_jax.world import camera, config as wconfig, geometry, grasps, mjcf, scenes  # noqa: E402
+from hrg_jax.world import antipodal as grasps, camera, geometry, mjcf, scenes, scene_config as wconfig  # noqa: E402
 
 
 def _scene(i: int) -> scenes.Scene:

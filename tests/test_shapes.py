@@ -9,7 +9,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from hrg_jax.world import config as wconfig, geometry, grasps, mjcf, scenes, shapes  # noqa: E402
+from hrg_jax.world import antipodal as grasps, geometry, mjcf, scenes, scene_config as wconfig, shapes  # noqa: E402
 
 IRREGULAR = wconfig.SceneConfig(min_objects=3, max_objects=3, kinds=wconfig.IRREGULAR_KINDS)
 

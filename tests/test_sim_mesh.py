@@ -158,7 +158,7 @@ def test_builtin_data_draws_folder_objects_at_their_own_size(objects_dir: Path) 
     objects with their parts as they are, at their own size (not rescaled to 4-10 cm)."""
     from hrg_jax.config import TrainConfig
     from hrg_jax.data import synthetic
-    from hrg_jax.world.config import SceneConfig
+    from hrg_jax.world.scene_config import SceneConfig
 
     TrainConfig(synthetic_meshes=str(objects_dir), synthetic_mesh_scale="file").validate()
     with pytest.raises(ValueError, match="synthetic-mesh-scale"):

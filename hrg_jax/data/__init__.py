@@ -1,7 +1,7 @@
 """Datasets for hrg-jax: Jacquard, Cornell, Cornell RGB crops and the built-in synthetic set, one loader for all.
 
 Entry points: ``build_dataset`` (what training calls) and ``Loader``; CLIs
-``hrg_jax.data.synthetic``, ``hrg_jax.data.cornell_depth`` and ``hrg_jax.data.inspect``.
+``hrg_jax.data.synthetic``, ``hrg_jax.data.cornell_depth`` and ``hrg_jax.data.check``.
 """
 from __future__ import annotations
 

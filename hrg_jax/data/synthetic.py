@@ -25,8 +25,8 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hrg_jax.world import camera, mjcf, scenes  # noqa: E402
-from hrg_jax.world.config import TABLE_TOP_Z, SceneConfig, kinds_from_spec  # noqa: E402
-from hrg_jax.world.grasps import GraspSet, grasp_candidates  # noqa: E402
+from hrg_jax.world.scene_config import TABLE_TOP_Z, SceneConfig, kinds_from_spec  # noqa: E402
+from hrg_jax.world.antipodal import GraspSet, grasp_candidates  # noqa: E402
 from hrg_jax.data.jacquard import write_sample  # noqa: E402
 from hrg_jax.data.sensor import SensorConfig, sensor_depth  # noqa: E402
 from hrg_jax.runtime import configure_xla  # noqa: E402

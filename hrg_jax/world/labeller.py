@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hrg_jax.world.config import TABLE_TOP_Z, SceneConfig
+from hrg_jax.world.scene_config import TABLE_TOP_Z, SceneConfig
 from hrg_jax.world.geometry import Part, hull_planes, parts_bounds, quat_to_mat
 
 _BIG = 1e9

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hrg_jax.world.config import TABLE_TOP_Z, SceneConfig
+from hrg_jax.world.scene_config import TABLE_TOP_Z, SceneConfig
 from hrg_jax.world.scenes import Scene
 
 

@@ -3,7 +3,7 @@
 Boxes, spheres, capsules (lying and standing), regular prisms, wedges and L/T shapes. Their
 top-down antipodal grasps follow from the geometry: parallel face pairs of polygonal
 footprints, any diameter of a round one, across or along a lying capsule, across a wedge's
-triangular faces where the ramp is high enough. hrg_jax.world.grasps filters them for the
+triangular faces where the ramp is high enough. hrg_jax.world.antipodal filters them for the
 gripper like the geometric labeller's.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from hrg_jax.world.config import PRIMITIVE_KINDS, TABLE_TOP_Z, SceneConfig
+from hrg_jax.world.scene_config import PRIMITIVE_KINDS, TABLE_TOP_Z, SceneConfig
 from hrg_jax.world.geometry import Part, prism_vertices, quat_y90
 
 Grasp = tuple[float, float, float, float, float, float]  # object frame: x, y, z, yaw, opening, jaw

@@ -5,7 +5,7 @@ rotation; it is made of convex parts that MJX can collide (boxes, capsules, sphe
 convex meshes of at most 32 vertices; no cylinders or ellipsoids, which MJX cannot collide
 with boxes). Body frames sit on the table top under the object. ``make_object`` builds one
 object of any kind (hrg_jax.world.primitives, hrg_jax.world.shapes), ``sample_scene`` places
-1-5 of them; hrg_jax.world.grasps labels a scene, hrg_jax.world.mjcf writes it for MuJoCo.
+1-5 of them; hrg_jax.world.antipodal labels a scene, hrg_jax.world.mjcf writes it for MuJoCo.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrg_jax.world import shapes
-from hrg_jax.world.config import IRREGULAR_KINDS, KINDS, MAX_HEIGHT_DRAWS, MESH_KIND, PRIMITIVE_KINDS, \
+from hrg_jax.world.scene_config import IRREGULAR_KINDS, KINDS, MAX_HEIGHT_DRAWS, MESH_KIND, PRIMITIVE_KINDS, \
     TABLE_TOP_Z, SceneConfig, is_kind
 from hrg_jax.world.geometry import Part, footprint_radius
 from hrg_jax.world.primitives import make_primitive

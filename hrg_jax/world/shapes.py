@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hrg_jax.world.config import SceneConfig
+from hrg_jax.world.scene_config import SceneConfig
 from hrg_jax.world.geometry import MAX_VERTICES, Part, convex_part, hull_planes, prism_vertices
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")

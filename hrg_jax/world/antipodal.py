@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hrg_jax.world import labeller
-from hrg_jax.world.config import PRIMITIVE_KINDS, TABLE_TOP_Z, SceneConfig
+from hrg_jax.world.scene_config import PRIMITIVE_KINDS, TABLE_TOP_Z, SceneConfig
 from hrg_jax.world.geometry import part_points, quat_to_mat, wrap_half_pi
 from hrg_jax.world.primitives import primitive_grasps
 from hrg_jax.world.scenes import ObjectSpec, Scene

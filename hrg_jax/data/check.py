@@ -1,4 +1,4 @@
-"""Dataset check: ``python -m hrg_jax.data.inspect DATA_DIR --dataset {jacquard,cornell,cornell_crops}``.
+"""Dataset check: ``python -m hrg_jax.data.check DATA_DIR --dataset {jacquard,cornell,cornell_crops}``.
 
 Loads every sample (bad files and lines are all listed; the exit status is 1 when there are
 any, unless ``--skip-bad``), summarises sizes, depth
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--no-roundtrip", action="store_true")
     ap.add_argument("--skip-bad", action="store_true",
                     help="exit 0 although bad files were found (they are listed either way; without it "
-                         "inspect exits 1 when any file is bad, like train.py and evaluate.py stop)")
+                         "the check exits 1 when any file is bad, like train.py and evaluate.py stop)")
     ap.add_argument("--json", type=Path, default=None, help="also write the summary here")
     a = ap.parse_args(argv)
     try:
