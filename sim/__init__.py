@@ -1,7 +1,8 @@
 """MJX simulator of closed-loop eye-in-hand grasps with a Franka Panda (issue 6, paper §III-C).
 
 Modules: robot (Panda MJCF from the MDH table, MDH forward kinematics), env (scene, per-env
-randomisation -> batched mjx.Model + in_axes, pure reset/physics step, success), controller
+randomisation -> batched mjx.Model + in_axes, pure reset/physics step, success), oracle (the
+labeller's grasp of an object, whether the hand can hold a kind), controller
 (DLS IK, Cartesian servo, plans: oracle, merge latest/most reliable), camera (mjx.ray depth,
 training preprocessing, network -> world plan, follow/entropy viewpoint rules), rollout (one
 jit: vmap(envs) x scan(attempts) x scan(views x control) x scan(physics), sharded over local

@@ -108,7 +108,7 @@ def merge(ctrl: CtrlState, new: Plan) -> CtrlState:
 
 def oracle_plan(obj_pos: jax.Array, obj_mat: jax.Array, grasp: jax.Array) -> Plan:
     """The true object pose with the object-frame grasp (x, y, z, yaw, opening) of
-    sim.env.oracle_grasp, as a world-frame plan (invalid if the object has no grasp)."""
+    sim.oracle.oracle_grasp, as a world-frame plan (invalid if the object has no grasp)."""
     xyz = obj_pos + obj_mat @ jnp.array([grasp[0], grasp[1], grasp[2]])
     axis = obj_mat @ jnp.array([jnp.cos(grasp[3]), jnp.sin(grasp[3]), 0.0])
     psi = jnp.arctan2(axis[1], axis[0])

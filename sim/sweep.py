@@ -327,12 +327,12 @@ def object_summary(out: dict[str, Any], env_objects: list[list[str]], task: str,
             r = rows.setdefault(objs[0], {"placed": 0, "successes": 0})
             r["placed"] += 1
             r["successes"] += int(out["success"][i])
-    from sim import env as E
+    from sim import oracle
 
     for name, r in rows.items():  # holdability depends on the scene world's settings, not the group
         r["rate"] = r["successes"] / r["placed"]
         r["ci95"] = list(wilson_interval(r["successes"], r["placed"]))
-        r |= E.holdability(E.MESH_PREFIX + name, cfg)
+        r |= oracle.holdability(oracle.MESH_PREFIX + name, cfg)
     holdable = [r for r in rows.values() if r["holdable"]]
     wins, placed = sum(r["successes"] for r in holdable), sum(r["placed"] for r in holdable)
     return {"per_object": dict(sorted(rows.items())),
