@@ -103,9 +103,9 @@ class SimConfig:
         if any(k.startswith(MESH_PREFIX) for k in self.kinds):
             if not self.mesh_dir:
                 raise ValueError("SimConfig.kinds 'mesh:<name>' needs SimConfig.mesh_dir (a folder of objects)")
-            from hrg_jax.world import shapes
+            from hrg_jax.world import meshes
 
-            names = shapes.library_names(self.scene_config())
+            names = meshes.library_names(self.scene_config())
             missing = [k for k in self.kinds if k.startswith(MESH_PREFIX) and k[len(MESH_PREFIX):] not in names]
             if missing:
                 raise ValueError(f"SimConfig.kinds {missing}: not in {self.mesh_dir} (objects: {', '.join(names)})")
@@ -355,10 +355,10 @@ def _mesh_physics(obj: Any, cfg: SimConfig, rng: np.random.Generator) -> Any:
     density), each scaled by a factor uniform in 1 +- cfg.mesh_variation; other kinds unchanged."""
     if not obj.kind.startswith(MESH_PREFIX):
         return obj
-    from hrg_jax.world import shapes
+    from hrg_jax.world import meshes
 
     sc = cfg.scene_config()
-    asset = shapes.mesh_asset(sc, obj.kind[len(MESH_PREFIX):])
+    asset = meshes.mesh_asset(sc, obj.kind[len(MESH_PREFIX):])
     f_mul, m_mul = rng.uniform(1 - cfg.mesh_variation, 1 + cfg.mesh_variation, 2)
     friction = obj.friction if asset.friction is None else asset.friction
     mass = asset.mass if asset.mass is not None else cfg.density * _volume(obj.parts)

@@ -126,10 +126,10 @@ def sweep_configs(args: argparse.Namespace) -> list[Any]:
     try:
         if not args.objects_dir:
             return [E.SimConfig(kinds=parse_kinds(args.kinds), **common)]
-        from hrg_jax.world import shapes
+        from hrg_jax.world import meshes
         from hrg_jax.world.scene_config import SceneConfig
 
-        names = shapes.library_names(SceneConfig(mesh_dir=args.objects_dir, mesh_max_parts=64))
+        names = meshes.library_names(SceneConfig(mesh_dir=args.objects_dir, mesh_max_parts=64))
         if args.object_names:
             want = parse_kinds(args.object_names)
             bad = [w for w in want if w not in names]

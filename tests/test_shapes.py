@@ -9,7 +9,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from hrg_jax.world import antipodal as grasps, geometry, mjcf, scenes, scene_config as wconfig, shapes  # noqa: E402
+from hrg_jax.world import antipodal as grasps, geometry, mjcf, scenes, scene_config as wconfig, meshes  # noqa: E402
 
 IRREGULAR = wconfig.SceneConfig(min_objects=3, max_objects=3, kinds=wconfig.IRREGULAR_KINDS)
 
@@ -193,7 +193,7 @@ def _write_meshes(folder) -> None:
 def test_mesh_library_round_trip(tmp_path):
     folder = tmp_path / "meshes"
     _write_meshes(folder)
-    lib = shapes.load_mesh_library(folder, method="components")
+    lib = meshes.load_mesh_library(folder, method="components")
     assert [a.name for a in lib] == ["cube", "pair", "sub/ell"]
     by = {a.name: a for a in lib}
     assert len(by["pair"].parts) == 2 and len(by["cube"].parts) == 1
@@ -220,7 +220,7 @@ def test_coacd_splits_a_non_convex_mesh(tmp_path):
     pytest.importorskip("coacd")
     folder = tmp_path / "meshes"
     _write_meshes(folder)
-    ell = shapes.load_mesh(folder / "sub" / "ell.stl", method="coacd")
+    ell = meshes.load_mesh(folder / "sub" / "ell.stl", method="coacd")
     assert len(ell.parts) >= 2 and all(len(p) <= 32 for p in ell.parts)
     # the notch of the L stays empty: its corner region holds no part
     pts = np.array([[0.8, 0.8, 0.25]])  # normalised frame: the L spans [-0.5, 0.5]^2, notch at +x+y
@@ -233,10 +233,10 @@ def test_bad_mesh_files_are_named(tmp_path):
     bad = tmp_path / "broken.obj"
     bad.write_text("this is not an obj file\nv 1 2\n")
     with pytest.raises(ValueError, match="broken.obj"):
-        shapes.load_mesh(bad)
+        meshes.load_mesh(bad)
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no mesh files"):
-        shapes.load_mesh_library(tmp_path / "empty")
+        meshes.load_mesh_library(tmp_path / "empty")
     with pytest.raises(ValueError, match="mesh_dir"):
         scenes.sample_scene(np.random.default_rng(0), wconfig.SceneConfig(kinds=("mesh",)))
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from hrg_jax.world import shapes
+from hrg_jax.world import meshes
 from sim import controller as C
 from sim import env as E
 from sim import native
@@ -61,7 +61,7 @@ def objects_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_object_folder_keeps_convex_groups_and_metres(objects_dir: Path) -> None:
-    lib = {a.name: a for a in shapes.load_mesh_library(objects_dir)}
+    lib = {a.name: a for a in meshes.load_mesh_library(objects_dir)}
     assert sorted(lib) == ["Brick", "Small"]
     brick, small = lib["Brick"], lib["Small"]
     assert brick.convex == "file" and len(brick.parts) == 2
@@ -81,10 +81,10 @@ def test_bad_object_folders_are_named(tmp_path: Path) -> None:
     folder = write_object(tmp_path / "Broken")
     (folder / "collision.obj").unlink()
     with pytest.raises(ValueError, match=r"model\.urdf.*collision mesh 'collision\.obj' not found"):
-        shapes.load_object(folder)
+        meshes.load_object(folder)
     (folder / "model.urdf").write_text(URDF.format(mass="heavy", friction=1, scale="1 1 1"))
     with pytest.raises(ValueError, match=r"model\.urdf: mass value 'heavy' is not a number"):
-        shapes.load_object(folder)
+        meshes.load_object(folder)
     with pytest.raises(ValueError, match="not in"):
         E.SimConfig(kinds=("mesh:Nothing",), mesh_dir=str(write_object(tmp_path / "lib" / "One").parent))
     with pytest.raises(ValueError, match="needs SimConfig.mesh_dir"):

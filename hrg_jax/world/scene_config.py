@@ -3,7 +3,7 @@
 World frame: the table top is the plane z = TABLE_TOP_Z (the table is a box below it), the
 workspace is centred at (0, 0). Kinds: the primitives (PRIMITIVE_KINDS, with analytic grasp
 formulas, hrg_jax.world.primitives), procedural irregular objects (IRREGULAR_KINDS,
-hrg_jax.world.shapes) and, with ``SceneConfig.mesh_dir``, user meshes ("mesh" draws one of
+hrg_jax.world.shapes) and, with ``SceneConfig.mesh_dir``, user meshes (hrg_jax.world.meshes; "mesh" draws one of
 the library at random, "mesh:<name>" a given one).
 """
 from __future__ import annotations
@@ -60,7 +60,7 @@ class SceneConfig:
     irregular_height: tuple[float, float] = (0.02, 0.07)
     container_radius: tuple[float, float] = (0.025, 0.05)      # mugs, bowls, pans (base, outer)
     wall_thickness: tuple[float, float] = (0.004, 0.008)
-    # User meshes (shapes.load_mesh_library): kinds "mesh" / "mesh:<name>".
+    # User meshes (meshes.load_mesh_library): kinds "mesh" / "mesh:<name>".
     mesh_dir: str | None = None
     mesh_size: tuple[float, float] | None = (0.04, 0.10)  # longest bounding-box side; None: the file's size
     mesh_max_parts: int = 8

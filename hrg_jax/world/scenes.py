@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hrg_jax.world import shapes
+from hrg_jax.world import meshes, shapes
 from hrg_jax.world.scene_config import IRREGULAR_KINDS, KINDS, MAX_HEIGHT_DRAWS, MESH_KIND, PRIMITIVE_KINDS, \
     TABLE_TOP_Z, SceneConfig, is_kind
 from hrg_jax.world.geometry import Part, footprint_radius
@@ -81,7 +81,7 @@ def sample_scene(rng: np.random.Generator, config: SceneConfig = SceneConfig()) 
     for _ in range(n):
         kind = str(rng.choice(list(c.kinds), p=weights))
         if kind == MESH_KIND:  # one of the library's meshes (a draw only for this kind)
-            names = shapes.library_names(c)
+            names = meshes.library_names(c)
             kind = f"{MESH_KIND}:{names[int(rng.integers(len(names)))]}"
         size, parts, height = make_object(kind, rng, c)
         for _draw in range(MAX_HEIGHT_DRAWS - 1 if c.max_height > 0 else 0):
