@@ -89,6 +89,16 @@ def test_packed_variables_give_the_same_bits() -> None:
         a, b = m.apply(v, x, train=False), m.apply(packed, x, train=False)
         for key in a:
             assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
+    # float32 inference skips the packing (a copy of the kernels): jitted, the same bits as packed
+    m = models.get("hrgnet_tiny", input_channels=1)
+    v = m.init(jax.random.key(1), x, train=False)
+    spec = {"model": "hrgnet_tiny", "input_channels": 1, "overrides": {}}
+    module, plain = models.inference_model(spec, m, v, "float32", 64)
+    assert "packed" not in plain
+    run = jax.jit(lambda variables: module.apply(variables, x, train=False))
+    a, b = run(plain), run(models.prepare_inference(m, v, 64))
+    for key in a:
+        assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
 
 
 def test_bfloat16_network_stays_close_to_float32() -> None:

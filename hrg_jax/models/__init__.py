@@ -86,13 +86,17 @@ def inference_model(spec: Mapping[str, Any], module: nn.Module, variables: Mappi
                     precision: str = "float32", image_size: int = 64) -> tuple[nn.Module, dict[str, Any]]:
     """(module, variables) ready for evaluation-mode calls at `precision`: the module rebuilt
     with that compute dtype, the kernels packed once (`prepare_inference`). bfloat16 is several
-    times faster on CPUs with AMX; its accuracy against float32 is in docs/PERFORMANCE.md."""
+    times faster on CPUs with AMX; its accuracy against float32 is in docs/PERFORMANCE.md.
+    float32 keeps the variables as they are: its packed kernels are the stored ones (XLA's
+    convolution takes them as they are), so packing would only copy them, at the cost of
+    tracing the whole network once more at start-up; the outputs are the same bits."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
-    if precision != "float32":
-        enable_onednn()  # warns when too late for this process
-        overrides = {**spec.get("overrides", {}), "dtype": PRECISIONS[precision]}
-        module = get(spec["model"], input_channels=spec["input_channels"], **overrides)
+    if precision == "float32":
+        return module, dict(variables)
+    enable_onednn()  # warns when too late for this process
+    overrides = {**spec.get("overrides", {}), "dtype": PRECISIONS[precision]}
+    module = get(spec["model"], input_channels=spec["input_channels"], **overrides)
     return module, prepare_inference(module, variables, image_size)
 
 

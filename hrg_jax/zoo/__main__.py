@@ -52,7 +52,8 @@ def _write_card(name: str, info: dict[str, Any]) -> None:
     (zoo.ZOO_DIR / name / zoo.CARD).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
 
 
-def add(name: str, workdir: str, command: str, description: str, replace: bool = False) -> dict[str, Any]:
+def add(name: str, workdir: str, command: str, description: str, replace: bool = False,
+        commit: str | None = None) -> dict[str, Any]:
     """Ship the exported model of a finished run (WORKDIR/model.json + variables) as ``name``."""
     from hrg_jax import models
     from hrg_jax.config import load_config
@@ -82,7 +83,7 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
             data["cache_key"] = synthetic_dir(cfg, src.resolve(), generate=False).name
     info = {"name": name, "description": description, "model": spec["model"], "input": spec.get("input"),
             "parameters": models.count(variables["params"]),
-            "made_by": {"command": command, "commit": _commit(), "date": datetime.date.today().isoformat(),
+            "made_by": {"command": command, "commit": commit or _commit(), "date": datetime.date.today().isoformat(),
                         **_machine()},
             "config": config, "data": data,
             "weights": {"file": zoo.WEIGHTS, "sha256": zoo.sha256(out / zoo.WEIGHTS),
@@ -145,13 +146,14 @@ def main(argv: list[str] | None = None) -> Any:
     a.add_argument("--command", required=True, help="the command that trained it (recorded on the card)")
     a.add_argument("--description", default="")
     a.add_argument("--replace", action="store_true", help="replace a shipped model of that name")
+    a.add_argument("--commit", default=None, help="the commit the run was trained at (default: the current one)")
     s = sub.add_parser("score", help="measure a figure on the shipped weights: score NAME KEY -- EVALUATE_FLAGS")
     s.add_argument("name")
     s.add_argument("key")
     s.add_argument("--description", default="")
     args = ap.parse_args(argv)
     if args.cmd == "add":
-        return add(args.name, args.workdir, args.command, args.description, args.replace)
+        return add(args.name, args.workdir, args.command, args.description, args.replace, args.commit)
     if args.cmd == "score":
         if not flags:
             ap.error("score NAME KEY -- EVALUATE_FLAGS (e.g. -- --dataset cornell --data-dir DIR --split all)")
