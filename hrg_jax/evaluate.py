@@ -153,9 +153,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def _default_out(path: str) -> Path:
     """Where results go without --out: the model's own folder, or runs/zoo/NAME for a model of
     hrg_jax.zoo (the package's folder is not written to)."""
-    from hrg_jax import zoo
+    from hrg_jax import shipped
 
-    return Path("runs") / "zoo" / path if not Path(path).exists() and path in zoo.names() else Path(path)
+    return Path("runs") / "zoo" / path if not Path(path).exists() and path in shipped.names() else Path(path)
 
 
 def score_once(path: str | Path, *flags: str, out: str | Path | None = None) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from typing import Any
 
 import jax
 
-from hrg_jax import models, zoo
+from hrg_jax import models, shipped
 from hrg_jax.config import TrainConfig, load_config
 
 PREPROCESS_FILE = "preprocess.json"  # a workdir's preprocessing record, written when training starts
@@ -57,7 +57,7 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
     """
     if checkpoint not in ("final", "latest", "best"):
         raise ValueError(f"checkpoint must be final, latest or best, got {checkpoint!r}")
-    path = zoo.resolve(path).resolve()  # a zoo model's name goes wherever a model path does
+    path = shipped.resolve(path).resolve()  # a zoo model's name goes wherever a model path does
     cfg = load_config(path) if (path / "config.json").is_file() else None
     if cfg is None or (checkpoint == "final" and (path / "model.json").is_file()):
         spec, module, variables = models.load_variables(path)

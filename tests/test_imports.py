@@ -156,8 +156,8 @@ LAYERS = {
                      "hrg_jax.predict", "hrg_jax.zoo", "sim"),
     "hrg_jax.models": ("hrg_jax.data", "hrg_jax.loading", "hrg_jax.pipeline", "hrg_jax.train", "hrg_jax.evaluate",
                        "hrg_jax.predict", "sim"),
-    "hrg_jax.zoo": ("hrg_jax.models", "hrg_jax.data", "hrg_jax.loading", "hrg_jax.train", "hrg_jax.evaluate",
-                    "hrg_jax.predict", "sim"),
+    "hrg_jax.shipped": ("hrg_jax.models", "hrg_jax.data", "hrg_jax.loading", "hrg_jax.train", "hrg_jax.evaluate",
+                        "hrg_jax.predict", "hrg_jax.zoo", "sim"),
     "hrg_jax.loading": ("hrg_jax.pipeline", "hrg_jax.train", "hrg_jax.evaluate", "hrg_jax.predict", "sim"),
     "hrg_jax.predict": ("hrg_jax.pipeline", "hrg_jax.train", "hrg_jax.evaluate", "hrg_jax.cv", "hrg_jax.ablate", "sim"),
 }

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from conftest import REPO_ROOT, SHARED_DATA
 
-from hrg_jax import models, zoo
+from hrg_jax import models
+from hrg_jax import shipped
 from hrg_jax.machine import isa
 from hrg_jax.runtime import eigen_convolutions_in_effect
 
@@ -24,7 +25,7 @@ def _rel(path: Path) -> str:
 
 @pytest.fixture()
 def temp_zoo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path / "zoo")
+    monkeypatch.setattr(shipped, "ZOO_DIR", tmp_path / "zoo")
     (tmp_path / "zoo").mkdir()
     return tmp_path / "zoo"
 
@@ -41,12 +42,12 @@ def test_a_model_by_name_everywhere_a_path_goes(converted_ggcnn: Path, jacquard_
 
     info = add("ggcnn-test", str(converted_ggcnn), command="python -m hrg_jax.convert W --model ggcnn --input d",
                description="the released GG-CNN")
-    assert zoo.names() == ["ggcnn-test"] and info["weights"]["sha256"] == zoo.sha256(temp_zoo / "ggcnn-test" / zoo.WEIGHTS)
+    assert shipped.names() == ["ggcnn-test"] and info["weights"]["sha256"] == shipped.sha256(temp_zoo / "ggcnn-test" / shipped.WEIGHTS)
     assert info["weights"]["storage"] == {"params": "float16", "batch_stats": "float32"}
     _, _, original = models.load_variables(converted_ggcnn)
-    spec, _, shipped, cfg = load_model("ggcnn-test")
+    spec, _, stored, cfg = load_model("ggcnn-test")
     assert cfg is None and spec["preprocess"] == models.read_spec(converted_ggcnn)["preprocess"]
-    for a, b in zip(jax.tree_util.tree_leaves(original["params"]), jax.tree_util.tree_leaves(shipped["params"])):
+    for a, b in zip(jax.tree_util.tree_leaves(original["params"]), jax.tree_util.tree_leaves(stored["params"])):
         assert b.dtype == np.float32 and np.array_equal(np.asarray(a).astype(np.float16).astype(np.float32), b)
     assert GraspPredictor.load("ggcnn-test", precision="float32").spec["model"] == "ggcnn"
 
@@ -54,7 +55,7 @@ def test_a_model_by_name_everywhere_a_path_goes(converted_ggcnn: Path, jacquard_
     figure = score("ggcnn-test", "jacquard_samples", flags)
     by_name = evaluate_main(["ggcnn-test", *flags, "--out", str(tmp_path / "eval")])
     assert figure["accuracy"] == by_name["accuracy"] and figure["n_images"] == by_name["n_images"] == 8
-    assert zoo.card("ggcnn-test")["figures"]["jacquard_samples"]["command"].startswith("python evaluate.py ggcnn-test")
+    assert shipped.card("ggcnn-test")["figures"]["jacquard_samples"]["command"].startswith("python evaluate.py ggcnn-test")
     assert "jacquard_samples" in listing() and "python -m hrg_jax.convert" in listing()
     with pytest.raises(SystemExit, match="relative"):
         score("ggcnn-test", "abs", ["--data-dir", str(jacquard_dir.resolve())])
@@ -62,9 +63,9 @@ def test_a_model_by_name_everywhere_a_path_goes(converted_ggcnn: Path, jacquard_
         add("ggcnn-test", str(converted_ggcnn), command="x", description="")
     with pytest.raises(FileNotFoundError, match=r"no model of that name in hrg_jax.zoo \(models: ggcnn-test\)"):
         load_model("ggcnn-tset")
-    (temp_zoo / "ggcnn-test" / zoo.WEIGHTS).write_bytes(b"changed")
+    (temp_zoo / "ggcnn-test" / shipped.WEIGHTS).write_bytes(b"changed")
     with pytest.raises(ValueError, match="sha256"):
-        zoo.check("ggcnn-test")
+        shipped.check("ggcnn-test")
 
 
 def test_weights_npz_refuses_what_does_not_fit(tmp_path: Path) -> None:
@@ -90,15 +91,15 @@ def _same_family(made: dict) -> bool:
 TOLERANCE = 0.02
 
 
-@pytest.mark.parametrize("name", zoo.names())
+@pytest.mark.parametrize("name", shipped.names())
 def test_shipped_model_scores_its_recorded_figures(name: str, tmp_path: Path) -> None:
     """Load the shipped model by name, check its sha256 and re-score every figure on its card on
     ../shared/data: exactly on the CPU family that measured it, within TOLERANCE elsewhere."""
     from hrg_jax.evaluate import main as evaluate_main
 
-    info = zoo.check(name)
+    info = shipped.check(name)
     assert info["figures"], f"{name}: the card records no figure"
-    size = sum(p.stat().st_size for p in (zoo.ZOO_DIR / name).iterdir())
+    size = sum(p.stat().st_size for p in (shipped.ZOO_DIR / name).iterdir())
     assert size < 10e6
     for key, fig in info["figures"].items():
         flags = [str(SHARED_DATA / f.split("shared/data/", 1)[1]) if "shared/data/" in f else f for f in fig["flags"]]
@@ -117,8 +118,8 @@ def test_shipped_model_scores_its_recorded_figures(name: str, tmp_path: Path) ->
 def test_zoo_cli_lists_the_shipped_models() -> None:
     out = subprocess.run([sys.executable, "-m", "hrg_jax.zoo"], capture_output=True, text=True, check=True,
                          cwd=REPO_ROOT).stdout
-    for name in zoo.names():
-        assert f"{name}: " in out and zoo.card(name)["made_by"]["command"] in out
-    assert zoo.names(), "hrg_jax/zoo ships no model"
-    card = json.loads((zoo.ZOO_DIR / zoo.names()[0] / zoo.CARD).read_text())
+    for name in shipped.names():
+        assert f"{name}: " in out and shipped.card(name)["made_by"]["command"] in out
+    assert shipped.names(), "hrg_jax/zoo ships no model"
+    card = json.loads((shipped.ZOO_DIR / shipped.names()[0] / shipped.CARD).read_text())
     assert not any(str(v).startswith("/") for v in json.dumps(card).split('"')), "an absolute path on a card"

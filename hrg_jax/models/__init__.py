@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hrg_jax import zoo
+from hrg_jax import shipped
 from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
 from hrg_jax.inputs import INPUT_MODES
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
@@ -146,7 +146,7 @@ def read_weights(path: str | Path, target: Mapping[str, Any]) -> dict[str, Any]:
 def read_spec(directory: str | Path) -> dict[str, Any]:
     """The model.json of an exported model directory (or a zoo model's name), with a clear
     error when absent."""
-    path = zoo.resolve(directory) / "model.json"
+    path = shipped.resolve(directory) / "model.json"
     if not path.is_file():
         raise FileNotFoundError(
             f"{path} not found: load() expects an exported model directory (model.json + variables/), "
@@ -164,12 +164,12 @@ def load_variables(directory: str | Path) -> tuple[dict[str, Any], nn.Module, di
     directory layouts: anything that yields the same triple can feed `Predictor`)."""
     import orbax.checkpoint as ocp
 
-    directory = zoo.resolve(directory).resolve()
+    directory = shipped.resolve(directory).resolve()
     spec = read_spec(directory)
     module = get(spec["model"], input_channels=spec["input_channels"], **spec["overrides"])
     target = abstract_variables(module, spec["input_channels"])
-    if (directory / zoo.WEIGHTS).is_file():  # a zoo model (or any folder in its format)
-        return spec, module, dict(read_weights(directory / zoo.WEIGHTS, target))
+    if (directory / shipped.WEIGHTS).is_file():  # a zoo model (or any folder in its format)
+        return spec, module, dict(read_weights(directory / shipped.WEIGHTS, target))
     variables = ocp.StandardCheckpointer().restore(directory / "variables", target)
     return spec, module, dict(variables)
 

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from hrg_jax import zoo
+from hrg_jax import shipped
 from hrg_jax.runtime import configure_xla, use_compile_cache
 
 # Config fields that hold a machine's paths: the card keeps the command (relative paths) instead.
@@ -49,7 +49,7 @@ def _machine() -> dict[str, Any]:
 
 
 def _write_card(name: str, info: dict[str, Any]) -> None:
-    (zoo.ZOO_DIR / name / zoo.CARD).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    (shipped.ZOO_DIR / name / shipped.CARD).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
 
 
 def add(name: str, workdir: str, command: str, description: str, replace: bool = False,
@@ -60,7 +60,7 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
 
     if not name.replace("-", "").isalnum() or name != name.lower():
         raise SystemExit(f"zoo names are lower case letters, digits and '-', got {name!r}")
-    out = zoo.ZOO_DIR / name
+    out = shipped.ZOO_DIR / name
     if out.exists() and not replace:
         raise SystemExit(f"hrg_jax/zoo/{name} exists: replace a shipped model only deliberately (--replace), "
                          "in a commit that says what changed and by how much")
@@ -68,9 +68,9 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
     spec, module, variables = models.load_variables(src)
     cfg = load_config(src) if (src / "config.json").is_file() else None
     out.mkdir(parents=True, exist_ok=True)
-    storage = models.write_weights(out / zoo.WEIGHTS, variables)
+    storage = models.write_weights(out / shipped.WEIGHTS, variables)
     spec = {**spec, "source": f"hrg_jax.zoo {name}: {spec.get('source', '')}".strip(),
-            "init_from": _relative(spec.get("init_from")), "weights": {"file": zoo.WEIGHTS, "storage": storage}}
+            "init_from": _relative(spec.get("init_from")), "weights": {"file": shipped.WEIGHTS, "storage": storage}}
     (out / "model.json").write_text(json.dumps(spec, indent=2, sort_keys=True) + "\n")
     data: dict[str, Any] = {"dataset": spec.get("dataset"), "train_samples": spec.get("train_samples")}
     config = None
@@ -86,8 +86,8 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
             "made_by": {"command": command, "commit": commit or _commit(), "date": datetime.date.today().isoformat(),
                         **_machine()},
             "config": config, "data": data,
-            "weights": {"file": zoo.WEIGHTS, "sha256": zoo.sha256(out / zoo.WEIGHTS),
-                        "bytes": (out / zoo.WEIGHTS).stat().st_size, "storage": storage},
+            "weights": {"file": shipped.WEIGHTS, "sha256": shipped.sha256(out / shipped.WEIGHTS),
+                        "bytes": (out / shipped.WEIGHTS).stat().st_size, "storage": storage},
             "figures": {}}
     _write_card(name, info)
     print(f"[zoo] {name}: {spec['model']} from {workdir}, {info['weights']['bytes'] / 1e6:.2f} MB "
@@ -102,7 +102,7 @@ def score(name: str, key: str, flags: list[str], description: str = "") -> dict[
     absolute = [f for f in flags if Path(f).is_absolute()]
     if absolute:
         raise SystemExit(f"give data folders as relative paths (a card is shipped): {absolute}")
-    info = zoo.check(name)
+    info = shipped.check(name)
     with tempfile.TemporaryDirectory() as tmp:
         res = run(build_parser().parse_args([name, *flags, "--out", tmp]))
     figure = {"accuracy": res["accuracy"], "correct": round(res["accuracy"] * res["n_images"]),
@@ -118,8 +118,8 @@ def score(name: str, key: str, flags: list[str], description: str = "") -> dict[
 def listing() -> str:
     """The shipped models with their figures and commands, as text."""
     lines = []
-    for name in zoo.names():
-        c = zoo.card(name)
+    for name in shipped.names():
+        c = shipped.card(name)
         lines.append(f"{name}: {c['model']} ({c['input']} input, {c['parameters']:,} parameters, "
                      f"{c['weights']['bytes'] / 1e6:.1f} MB) - {c['description']}")
         lines.append(f"  made by: {c['made_by']['command']}  (commit {c['made_by']['commit'][:12]}, "
