@@ -76,6 +76,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         # 112 px: half the crop's 224 (4x fewer pixels, 4.5x the train steps per second here).
         "image_size": 112,
         "width_scale": 75.0,  # the paper's 150 at 224 px, scaled with the input
+        # the opening regressed where Q is positive: chosen on the 5 cv folds (docs/RESULTS.md)
+        "width_loss": "grasp",
         "batch_size": 16,
         "epochs": 60,
         "lr": 2e-3,
