@@ -38,7 +38,7 @@ _PER_FOLD = ("split", "fold", "workdir")  # what differs between the folds of on
 
 def fold_configs(recipe: TrainConfig, out: Path, folds: list[int]) -> list[TrainConfig]:
     """One TrainConfig per fold: the recipe on ``--split cv --fold K`` in ``OUT/fold{K}``."""
-    if "cv" not in (getattr(registry.find(recipe.dataset), "splits", ()) or ()):
+    if not registry.has_split(recipe.dataset, "cv"):
         raise ValueError(f"hrg_jax.cv chooses recipes on the Cornell crops' cv folds: give --dataset "
                          f"cornell_crops (or --preset cornell_rgb), got --dataset {recipe.dataset}")
     bad = [k for k in folds if not 0 <= k < N_FOLDS]
@@ -223,9 +223,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     real = {}
     for item in args.real:
         name, sep, folder = item.partition("=")
-        real_sets = [n for n in registry.names() if n != "synthetic"]
-        if not sep or name not in real_sets:
-            raise SystemExit(f"--real {item!r}: expected NAME=DIR with NAME one of {', '.join(real_sets)}")
+        if not sep or name not in registry.real_names():
+            raise SystemExit(f"--real {item!r}: expected NAME=DIR with NAME one of {', '.join(registry.real_names())}")
         real[name] = folder
     grid = parse_decodings(args.decodings) if args.decodings else None
     recipe = parse_train_args(rest)

@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> dict:
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_dir", type=Path)
-    ap.add_argument("--dataset", choices=[n for n in registry.names() if n != "synthetic"], default="jacquard")
+    ap.add_argument("--dataset", choices=registry.real_names(), default="jacquard")
     ap.add_argument("--depth", choices=["perfect", "stereo"], default="perfect")
     ap.add_argument("--size", type=int, default=224, help="training resolution of the round trip")
     ap.add_argument("--crop-size", type=int, default=None)

@@ -155,5 +155,5 @@ def _split(source: JacquardSource, split: str, fold: int, n_folds: int, seed: in
 JACQUARD = register(Dataset("jacquard", open=JacquardSource, split=_split, m_per_px=0.79e-3))
 # The built-in data: written in Jacquard's format by hrg_jax.data.synthetic (its own module
 # imports MuJoCo, so it registers here); its pixel scale is recorded per generated set.
-SYNTHETIC = register(Dataset("synthetic", open=JacquardSource, split=_split,
+SYNTHETIC = register(Dataset("synthetic", open=JacquardSource, split=_split, builtin=True,
                              missing_hint="generate one with python -m hrg_jax.data.synthetic --out DIR"))

@@ -8,7 +8,7 @@ This module imports no dataset: it is the table they fill.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +38,9 @@ class Dataset:
     # size in px; a crops model sees a frame through that centred window (docs/DATA.md).
     frame: dict[str, Any] | None = None
     crop_px: int | None = None
+    builtin: bool = False  # generated here (the built-in data), not a real dataset
     # Where to get data when none is given (the error's hint).
     missing_hint: str = "it cannot be downloaded here; leave --dataset unset to use the built-in synthetic data"
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 _REGISTRY: dict[str, Dataset] = {}
@@ -57,6 +57,17 @@ def register(dataset: Dataset) -> Dataset:
 def names() -> tuple[str, ...]:
     """The registered datasets' names."""
     return tuple(_REGISTRY)
+
+
+def real_names() -> tuple[str, ...]:
+    """The registered real datasets (not the built-in data)."""
+    return tuple(n for n, d in _REGISTRY.items() if not d.builtin)
+
+
+def has_split(kind: str, split: str) -> bool:
+    """Whether a dataset takes ``--split split``."""
+    ds = find(kind)
+    return ds is not None and split in ds.splits
 
 
 def find(name: str) -> Dataset | None:
