@@ -15,6 +15,12 @@ SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO_ROOT / ".cache" / "jax"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+# The prediction CLI keeps its programs (hrg_jax.predict.programs): in a folder of this session
+# only, so every run of the suite traces its predictions afresh at least once.
+if "HRG_JAX_PROGRAM_CACHE" not in os.environ:
+    import tempfile
+
+    os.environ["HRG_JAX_PROGRAM_CACHE"] = tempfile.mkdtemp(prefix="hrg-jax-programs-")
 
 # Faster compiles for every program the tests compile (this process and the CLIs it starts):
 # LLVM at -O1 instead of -O2 and XLA:CPU's fast-compile preset. The same computation; last bits may

@@ -126,15 +126,26 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def first_image_shape(depths: list, rgbs: list, depth_scale: float) -> tuple[int, int] | None:
+    """(H, W) of the first image given (depth first)."""
+    if depths and depths[0] is not None:
+        return read_image(depths[0], "depth", depth_scale).shape[:2]
+    if rgbs and rgbs[0] is not None:
+        return read_image(rgbs[0], "rgb").shape[:2]
+    return None
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point (also the ``hrg-predict`` console script)."""
     configure_xla()  # before the first jax computation: this process's XLA flags (hrg_jax.runtime)
     from tqdm import tqdm
 
-    # The model code (and jax) loads on use: `--help` and bad flags answer at once.
+    # The model code (and jax) loads on use: `--help` and bad flags answer at once, and a call
+    # that finds its program kept (hrg_jax.predict.programs) never imports flax or the models.
     from hrg_jax.grasp import THRESHOLD
-    from hrg_jax.predict.exported import results
-    from hrg_jax.predict.predictor import GraspPredictor
+    from hrg_jax.predict import programs
+    from hrg_jax.predict.exported import check_inputs, results
+    from hrg_jax.runtime import enable_onednn, resolve_precision
 
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -149,42 +160,73 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     predicting = args.out is not None or args.figure is not None
     if (args.depth or args.rgb) is not None and not predicting and args.export is None:
         ap.error("give --out grasps.json and/or --figure (or --export DIR: the depth image gives its shape)")
-    use_compile_cache()  # a second call loads its programs instead of compiling them
+    if int(args.top_k) < 1:
+        ap.error(f"--top-k must be >= 1, got {args.top_k}")
     intr = parse_intrinsics(args.intrinsics)
     kw = {} if args.threshold is None else {"threshold": args.threshold}
-    pred = GraspPredictor.load(args.model, checkpoint=args.checkpoint, image_size=args.image_size,
-                               crop_size=args.crop_size, precision=args.precision, **kw)
-    if args.depth is None and args.rgb is not None and pred.protocol.needs_depth:
-        ap.error(f"the model reads depth (input {pred.protocol.input!r}): give --depth")
     rgbs = list_inputs(args.rgb, args.rgb_pattern) if args.rgb else []
     depths = list_inputs(args.depth, args.pattern) if args.depth else [None] * len(rgbs)
-    if args.match_scale:
-        if args.crop_size is not None or intr is None or not depths or depths[0] is None:
-            ap.error("--match-scale needs --depth and --intrinsics, and no --crop-size")
-        window = pred.matched_window(read_image(depths[0], "depth", args.depth_scale), intr)
-        if window is None:
-            ap.error(f"{args.model}: no training pixel scale recorded (model.json preprocess.m_per_px); "
-                     "give --crop-size")
-        pred = pred.with_window(window)
-        log.info("a %d px window resized to %d px matches the model's training scale (%.2f mm/px), from the "
-                 "first image's depth and fx", window, pred.protocol.image_size,
-                 1000 * pred.spec["preprocess"]["m_per_px"])
     rgbs = rgbs or [None] * len(depths)
     if len(rgbs) != len(depths):
         ap.error(f"{len(depths)} depth images but {len(rgbs)} RGB images")
-    first_shape = None
-    if depths and depths[0] is not None:
-        first_shape = read_image(depths[0], "depth", args.depth_scale).shape
-    elif rgbs and rgbs[0] is not None:
-        first_shape = read_image(rgbs[0], "rgb").shape[:2]
-    if first_shape is not None and pred.for_shape(first_shape) is not pred:
-        pred = pred.for_shape(first_shape)  # a frame of the camera the training crops were cut from
+    first_shape = first_image_shape(depths, rgbs, args.depth_scale)
+    precision, _ = resolve_precision(args.precision)
+    if precision == "bfloat16":
+        enable_onednn()  # before jax starts its backends (XLA reads its flags once)
+    use_compile_cache()  # a second call loads its programs instead of compiling them
+    # a prediction of images alone keeps its whole program: the next call loads it, no tracing
+    root = programs.cache_root()
+    keep = root is not None and predicting and first_shape is not None and args.figure is None \
+        and args.export is None and not args.match_scale
+    entry = program = None
+    if keep:
+        settings = {"shape": list(first_shape), "image_size": args.image_size, "crop_size": args.crop_size,
+                    "precision": precision, "threshold": args.threshold, "top_k": int(args.top_k)}
+        entry = root / programs.key(args.model, args.checkpoint, settings)
+        program = programs.load(entry)
+    pred = None
+
+    def predictor() -> Any:
+        nonlocal pred
+        if pred is None:
+            from hrg_jax.predict.predictor import GraspPredictor
+
+            pred = GraspPredictor.load(args.model, checkpoint=args.checkpoint, image_size=args.image_size,
+                                       crop_size=args.crop_size, precision=args.precision, **kw)
+        return pred
+
+    if program is not None:
+        info = program.meta["report"]
+        log.info("program kept from an earlier call: %s", entry)
+    else:
+        base = predictor()
+        if args.match_scale:
+            if args.crop_size is not None or intr is None or not depths or depths[0] is None:
+                ap.error("--match-scale needs --depth and --intrinsics, and no --crop-size")
+            window = base.matched_window(read_image(depths[0], "depth", args.depth_scale), intr)
+            if window is None:
+                ap.error(f"{args.model}: no training pixel scale recorded (model.json preprocess.m_per_px); "
+                         "give --crop-size")
+            pred = base = base.with_window(window)
+            log.info("a %d px window resized to %d px matches the model's training scale (%.2f mm/px), from the "
+                     "first image's depth and fx", window, base.protocol.image_size,
+                     1000 * base.spec["preprocess"]["m_per_px"])
+        chosen = base.for_shape(first_shape) if first_shape is not None else base
+        info = {"model_name": base.spec["model"], "input": chosen.protocol.input,
+                "image_size": chosen.protocol.image_size, "crop_size": chosen.protocol.crop_size,
+                "frame_window": chosen is not base}
+        if keep:
+            program = programs.load(programs.store(chosen, entry, first_shape, int(args.top_k), info))
+            log.info("program kept for the next calls: %s", entry)
+    if args.depth is None and args.rgb is not None and info["input"] in ("d", "rgbd"):
+        ap.error(f"the model reads depth (input {info['input']!r}): give --depth")
+    if info["frame_window"]:  # a frame of the camera the training crops were cut from
         log.info("a %dx%d frame of the training images' camera: its centred %d px window resized to %d px "
                  "shows it at the training scale; --crop-size overrides", first_shape[0], first_shape[1],
-                 pred.protocol.crop_size, pred.protocol.image_size)
-    report: dict[str, Any] = {"model": str(args.model), "model_name": pred.spec["model"],
-                              "input": pred.protocol.input, "image_size": pred.protocol.image_size,
-                              "crop_size": pred.protocol.crop_size, "threshold": kw.get("threshold", THRESHOLD),
+                 info["crop_size"], info["image_size"])
+    report: dict[str, Any] = {"model": str(args.model), "model_name": info["model_name"],
+                              "input": info["input"], "image_size": info["image_size"],
+                              "crop_size": info["crop_size"], "threshold": kw.get("threshold", THRESHOLD),
                               "camera_frame": "OpenCV: x right, y down, z forward (metres)",
                               "intrinsics": dict(zip(("fx", "fy", "cx", "cy"), intr)) if intr else None,
                               "images": []}
@@ -194,9 +236,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for i, (dp, rp) in enumerate(tqdm(list(zip(depths, rgbs)), desc="predict", disable=len(depths) < 2)):
         depth = read_image(dp, "depth", args.depth_scale) if dp is not None else None
         rgb = read_image(rp, "rgb") if rp is not None else None
-        out = pred.arrays(depth, rgb, intr, args.top_k, with_maps=args.figure is not None)
-        grasps = results(out, False, intr is not None)
         shape = (depth if depth is not None else rgb).shape[:2]
+        if program is not None and tuple(shape) == program.shape:
+            out = program.arrays(*check_inputs(depth, rgb, intr, info["input"]))
+        else:  # another image size than the kept program's (or no program kept)
+            out = predictor().arrays(depth, rgb, intr, args.top_k, with_maps=args.figure is not None)
+        grasps = results(out, False, intr is not None)
         report["images"].append({"depth": str(dp) if dp else None, "rgb": str(rp) if rp else None,
                                  "shape": list(shape),
                                  "grasps": [{"rank": k, **g.to_dict()} for k, g in enumerate(grasps)]})
@@ -216,7 +261,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if shape is None:
             ap.error("--export needs --shape H,W or a --depth (or --rgb) image to take the shape from")
         platforms = tuple(args.platforms.split(",")) if args.platforms else None
-        pred.export(args.export, shape[:2], top_k=args.top_k, batch=args.batch, platforms=platforms)
+        predictor().export(args.export, shape[:2], top_k=args.top_k, batch=args.batch, platforms=platforms)
         print(f"[predict] exported image-to-grasps for {shape[0]}x{shape[1]} -> {args.export}", flush=True)
     return report
-

@@ -98,6 +98,23 @@ def check_intrinsics(intrinsics: Any, batch: int) -> np.ndarray:
     return a.astype(np.float32)
 
 
+def check_inputs(depth: Any, rgb: Any, intrinsics: Any, input_mode: str) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Checked batched (depth [B,H,W], rgb [B,H,W,3] or None, intrinsics [B,4]) for a model of
+    input ``input_mode`` (d, rgb, rgbd): an RGB model gets a unit depth of the RGB's shape (unread,
+    no camera frame); clear errors."""
+    needs_depth, needs_rgb = input_mode in ("d", "rgbd"), input_mode in ("rgb", "rgbd")
+    if depth is None:
+        if needs_depth or intrinsics is not None:
+            raise ValueError(f"depth is required (model input {input_mode!r}"
+                             f"{', intrinsics given' if intrinsics is not None else ''})")
+        depth = np.ones(np.asarray(rgb).shape[:-1], np.float32)
+    d = check_depth(depth)
+    if needs_rgb and rgb is None:
+        raise ValueError(f"the model reads RGB (input {input_mode!r}): give rgb (uint8 [H, W, 3])")
+    c = check_rgb(rgb, d.shape) if rgb is not None else None
+    return d, (c if needs_rgb else None), check_intrinsics(intrinsics, d.shape[0])
+
+
 def grasps_from_arrays(out: dict[str, np.ndarray], b: int, has_camera: bool) -> list[Grasp]:
     """Image b's ranked grasps from the batched output arrays (invalid slots dropped)."""
     grasps = []

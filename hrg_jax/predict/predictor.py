@@ -135,18 +135,7 @@ class GraspPredictor:
 
     def check_inputs(self, depth: Any, rgb: Any, intrinsics: Any) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Checked batched (depth [B,H,W], rgb [B,H,W,3] or None, intrinsics [B,4]); clear errors."""
-        p = self.protocol
-        if depth is None:
-            if p.needs_depth or intrinsics is not None:
-                raise ValueError(f"depth is required (model input {p.input!r}"
-                                 f"{', intrinsics given' if intrinsics is not None else ''})")
-            r = np.asarray(rgb)
-            depth = np.ones(r.shape[:-1], np.float32)  # unused by an RGB model; no camera frame
-        d = exported.check_depth(depth)
-        if p.needs_rgb and rgb is None:
-            raise ValueError(f"the model reads RGB (input {p.input!r}): give rgb (uint8 [H, W, 3])")
-        c = exported.check_rgb(rgb, d.shape) if rgb is not None else None
-        return d, (c if p.needs_rgb else None), exported.check_intrinsics(intrinsics, d.shape[0])
+        return exported.check_inputs(depth, rgb, intrinsics, self.protocol.input)
 
     def arrays(self, depth: Any, rgb: Any = None, intrinsics: Any = None, top_k: int = 5,
                with_maps: bool = False) -> dict[str, np.ndarray]:
