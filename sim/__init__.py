@@ -3,11 +3,13 @@
 Modules: robot (Panda MJCF from the MDH table, MDH forward kinematics), env (scene, per-env
 randomisation -> batched mjx.Model + in_axes, pure reset/physics step, success), oracle (the
 labeller's grasp of an object, whether the hand can hold a kind), controller
-(DLS IK, Cartesian servo, plans: oracle, merge latest/most reliable), camera (mjx.ray depth,
-training preprocessing, network -> world plan, follow/entropy viewpoint rules), rollout (one
-jit: vmap(envs) x scan(attempts) x scan(views x control) x scan(physics), sharded over local
-devices), tasks (paper §IV: clearing rounds, objects moved by a hand or a conveyor), native
-(the same episodes on mujoco.rollout), sweep (CLI), render (--render videos).
+(DLS IK, Cartesian servo, plans: oracle, merge latest/most reliable), perception (a viewpoint
+-> plan: the oracle's here, the network's in camera), camera (mjx.ray depth, training
+preprocessing, network -> world plan, follow/entropy viewpoint rules), handling (objects moved
+by a hand or a conveyor, the arm reset, parking), tasks (one module per task of paper §IV
+behind a registry: grasp, clear), rollout (one jit: vmap(envs) x scan(attempts) x scan(views x
+control) x scan(physics), sharded over local devices), native (the same episodes on
+mujoco.rollout), sweep (CLI, SweepConfig), stats (Wilson intervals), render (--render videos).
 
 Limits, stated plainly:
 - Every env of a batch holds cfg.num_objects objects of the slots' kinds (one mjx.Model

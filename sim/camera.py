@@ -19,7 +19,7 @@ from hrg_jax import grasp as hgrasp
 from hrg_jax.predict import core as pcore
 from sim import controller as C
 from sim import robot
-from sim.rollout import Perception
+from sim.perception import Perception
 
 # The robot's geoms (group ROBOT_GROUP) are invisible to the depth camera, as the dataset's
 # scenes have no robot in view; the table plane and objects are group 0.

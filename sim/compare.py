@@ -28,7 +28,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m sim.compare", description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", action="append", required=True, metavar="NAME=DIR",
                     help="a model to compare (exported model dir or training workdir); repeat")
-    ap.add_argument("--modes", nargs="+", default=["closed", "open"], choices=("closed", "open", "oracle", "oracle-open"))
+    ap.add_argument("--modes", nargs="+", default=["closed", "open"], choices=sweep.MODES)
     ap.add_argument("--heights", nargs="+", type=float, default=[0.3, 0.55], help="near and far z_max (m)")
     ap.add_argument("--objects", nargs="+", type=int, default=[1, 3])
     ap.add_argument("--kinds", default="box", help="object kinds per slot, as sim.sweep --kinds")
@@ -86,11 +86,10 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     for cell in cells(args):
         out = args.out / "cells" / cell_name(cell)
         if not distributed.agree(int((out / "summary.json").is_file())):  # process 0 decides for all
-            sweep.run(sweep.parse_args([
-                "--checkpoint", cell["checkpoint"], "--mode", cell["mode"], "--start-height", str(cell["start_height"]),
-                "--objects", str(cell["objects"]), "--kinds", args.kinds, "--num-envs", str(args.num_envs), "--resolution",
-                str(args.resolution), "--physics", args.physics, "--seed", str(args.seed), "--devices", str(args.devices),
-                "--chunk", str(args.chunk), "--out", str(out)]))
+            sweep.run(sweep.SweepConfig(
+                checkpoint=cell["checkpoint"], mode=cell["mode"], start_height=cell["start_height"],
+                objects=cell["objects"], kinds=args.kinds, num_envs=args.num_envs, resolution=args.resolution,
+                physics=args.physics, seed=args.seed, devices=args.devices, chunk=args.chunk, out=str(out)))
         if not distributed.is_main():
             continue  # process 0 reads the cells and writes the report
         s = json.loads((out / "summary.json").read_text())

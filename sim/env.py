@@ -15,7 +15,7 @@ from mujoco import mjx
 from hrg_jax.world import scenes
 from hrg_jax.world.geometry import hull_mass
 from hrg_jax.world.scene_config import SceneConfig
-from sim import controller, robot, tasks
+from sim import controller, handling, robot, tasks
 from sim.oracle import MESH_PREFIX, oracle_grasp
 
 
@@ -30,7 +30,6 @@ MESH_KINDS_MSG = ("the random-size mesh kinds (prism, wedge, blob, rock, rock_cl
                   "pan) are not simulated: MJX fixes mesh vertices when the model goes to the device, so one "
                   "batched model cannot vary them per env; objects of a folder run as 'mesh:<name>' kinds "
                   "(sim.sweep --objects-dir)")
-TASKS: tuple[str, ...] = ("grasp", "clear")
 REST_Z = 1e-3  # object body frames (their bottoms) start this far above the table
 
 # Model fields that differ between envs, and the rows they live in (object geoms, bodies, dofs).
@@ -88,8 +87,8 @@ class SimConfig:
     # the opening left (2-7 N a finger on 1-4 cm objects: too weak for a 0.6 kg bottle); with a
     # force the finger command ramps from open to the force target over the close phase
     grip_force: float = 0.0
-    # tasks (paper §IV): "grasp" one attempt; "clear" repeats attempts until the table is
-    # clear, max_failures consecutive failures or `attempts` attempts (VGN's clutter removal)
+    # a task of sim.tasks (paper §IV): "grasp" one attempt; "clear" repeats attempts until the
+    # table is clear, max_failures consecutive failures or `attempts` attempts (VGN's clutter removal)
     task: str = "grasp"
     attempts: int = 1  # attempts per env (clear); 1 for grasp
     max_failures: int = 2
@@ -109,11 +108,11 @@ class SimConfig:
             missing = [k for k in self.kinds if k.startswith(MESH_PREFIX) and k[len(MESH_PREFIX):] not in names]
             if missing:
                 raise ValueError(f"SimConfig.kinds {missing}: not in {self.mesh_dir} (objects: {', '.join(names)})")
-        if self.task not in TASKS:
-            raise ValueError(f"SimConfig.task: {self.task!r}; choose from {TASKS}")
-        if self.attempts < 1 or self.max_failures < 1 or (self.task == "grasp" and self.attempts != 1):
-            raise ValueError(f"SimConfig: attempts {self.attempts} and max_failures {self.max_failures} must be "
-                             ">= 1 (task 'grasp': exactly one attempt)")
+        if self.task not in tasks.names():
+            raise ValueError(f"SimConfig.task: {self.task!r}; choose from {tasks.names()}")
+        if self.attempts < 1 or self.max_failures < 1:
+            raise ValueError(f"SimConfig: attempts {self.attempts} and max_failures {self.max_failures} must be >= 1")
+        tasks.get(self.task).check(self)
         if self.steps_per_view <= 0:
             lowest = controller.MIN_TCP_Z + self.pregrasp_offset  # the lowest pre-grasp height
             steps = math.ceil((self.start_height - lowest) / (self.approach_speed * self.control_dt))
@@ -157,7 +156,7 @@ class Params:
     xy: jax.Array  # [K, 2] object positions on the table
     yaw: jax.Array  # [K]
     grasp: jax.Array  # [K, 5] an antipodal grasp in the object frame: x, y, z, yaw, opening
-    # object motion during the descent (sim.tasks.draw_motion; zeros: objects stay put)
+    # object motion during the descent (sim.handling.draw_motion; zeros: objects stay put)
     move_t: jax.Array  # [A, K] control step of the descent at which a hand starts moving each object
     move_d: jax.Array  # [A, K, 2] its displacement (m), spread over cfg.move_steps control steps
     drift: jax.Array  # [K, 2] constant sliding velocity during the descent (m/s, conveyor)
@@ -377,7 +376,7 @@ def _place(rng: np.random.Generator, sc: Any, others: list, tries: int = 60) -> 
 def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0, *, move: float = 0.0,
                        drift: float = 0.0) -> Params:
     """Params of envs start..start+num_envs-1: each env's scene compiled by MuJoCo, its object rows
-    read back; object motion (--move D m, --drift V m/s) drawn per env by sim.tasks.draw_motion."""
+    read back; object motion (--move D m, --drift V m/s) drawn per env by sim.handling.draw_motion."""
     scenes_ = env_scenes(seed, num_envs, cfg, start)
     template_idx = object_index(build_model(cfg), cfg)
     rows: dict[str, list] = {f: [] for f in RANDOMISED_FIELDS}
@@ -394,6 +393,6 @@ def params_from_scenes(seed: int, num_envs: int, cfg: SimConfig, start: int = 0,
         yaw.append([o.yaw for o in objs])
         grasp.append([oracle_grasp(o, sc) for o in objs])
     f32 = lambda a: jnp.asarray(np.asarray(a), jnp.float32)
-    move_t, move_d, drift_v = tasks.draw_motion(seed, num_envs, cfg, move, drift, start)
+    move_t, move_d, drift_v = handling.draw_motion(seed, num_envs, cfg, move, drift, start)
     return Params({f: f32(v) for f, v in rows.items()}, f32(xy), f32(yaw), f32(grasp),
                   jnp.asarray(move_t, jnp.int32), f32(move_d), f32(drift_v))

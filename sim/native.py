@@ -18,8 +18,9 @@ from sim import camera as cam
 from sim import controller as C
 from sim import env as E
 from sim import robot
-from sim import tasks as T
-from sim.rollout import Perception, clear_step, outcome, round_outcome
+from sim import handling as H
+from sim import tasks
+from sim.perception import Perception
 
 SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -124,7 +125,7 @@ class NativeBatch:
         return self.qpos[:, self.qadr + 2].copy()
 
     def start_attempt(self, q_start: np.ndarray) -> None:
-        """Arm at the start pose, fingers open, at rest; object heights recorded (as sim.tasks.arm_at_start)."""
+        """Arm at the start pose, fingers open, at rest; object heights recorded (as sim.handling.arm_at_start)."""
         keep = self.failed  # a failed env stays frozen
         qpos, qvel = self.qpos, self.qvel
         qpos[~keep, :7] = q_start
@@ -133,16 +134,16 @@ class NativeBatch:
         self.z0 = self.heights()
 
     def shift(self, delta: np.ndarray) -> None:
-        """Move each object's x, y by delta [B, K, 2] (sim.tasks.shift_objects)."""
+        """Move each object's x, y by delta [B, K, 2] (sim.handling.shift_objects)."""
         for j in range(2):
             self.qpos[:, self.qadr + j] += delta[..., j]
 
     def park(self, lifted: np.ndarray) -> None:
-        """Lifted objects [B, K] at rest at their parking spots (sim.tasks.park_objects)."""
+        """Lifted objects [B, K] at rest at their parking spots (sim.handling.park_objects)."""
         qpos, qvel = self.qpos, self.qvel
         for k, a in enumerate(self.qadr):
             rows = lifted[:, k]
-            spot = [T.PARK_XY[0] + T.PARK_STEP * k, T.PARK_XY[1], 1e-3, 1.0, 0.0, 0.0, 0.0]
+            spot = [H.PARK_XY[0] + H.PARK_STEP * k, H.PARK_XY[1], 1e-3, 1.0, 0.0, 0.0, 0.0]
             qpos[rows, a:a + 7] = spot
             qvel[np.ix_(rows, self.index.dofs[6 * k:6 * k + 6])] = 0.0
 
@@ -153,6 +154,12 @@ class NativeBatch:
     def restore(self, snap: tuple[np.ndarray, np.ndarray, np.ndarray], keep: np.ndarray) -> None:
         """Put back the snapshot of envs `keep` [B] (finished rounds: they stay as they were)."""
         self.state[keep], self.failed[keep], self.z0[keep] = snap[0][keep], snap[1][keep], snap[2][keep]
+
+    def as_state(self, q_cmd: jax.Array) -> E.State:
+        """The batch as the E.State the tasks' outcome functions read (qpos only)."""
+        n = len(self.models)
+        return E.State(_Qpos(jnp.asarray(self.qpos, jnp.float32)), q_cmd, jnp.zeros(n),
+                       jnp.asarray(self.z0, jnp.float32), jnp.asarray(self.failed))
 
     def close(self) -> None:
         """Stop the thread pool."""
@@ -172,7 +179,7 @@ def _jitted(cfg: E.SimConfig, perception: Perception) -> tuple[Any, ...]:
     phase_b = jax.jit(jax.vmap(lambda c, q, g, r: C.control_step(c, q, g, r, r, max_psi)))
     init_b = jax.jit(jax.vmap(C.initial_ctrl))
     sched_b = jax.jit(jax.vmap(lambda b: C.final_schedule(cfg, b)))
-    delta_b = jax.jit(jax.vmap(lambda mt, md, dr, t, mv: T.motion_delta(mt, md, dr, t, mv, cfg.move_steps, dt),
+    delta_b = jax.jit(jax.vmap(lambda mt, md, dr, t, mv: H.motion_delta(mt, md, dr, t, mv, cfg.move_steps, dt),
                                in_axes=(0, 0, 0, None, 0)))
     return plan_b, merge_b, approach_b, phase_b, init_b, sched_b, delta_b
 
@@ -180,26 +187,18 @@ def _jitted(cfg: E.SimConfig, perception: Perception) -> tuple[Any, ...]:
 def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
                perception: Perception, net: Any = None, *, intr: Any = None,
                open_loop: bool = False, on_step: Any = None) -> dict[str, np.ndarray]:
-    """The episode of sim.rollout.make_episode (one grasp or a clearing round) with C physics;
+    """The episode of sim.rollout.make_episode (the task cfg.task, sim.tasks) with C physics;
     returns the same outcome dict. on_step(batch, ctrl), if given, is called after every
     control step (used by sim.render)."""
     batch = NativeBatch(cfg, mj, params, q_start)
-    n, k = len(batch.models), len(batch.qadr)
+
+    def attempt(a: int, moving: np.ndarray) -> tuple[C.CtrlState, jax.Array]:
+        return _attempt(batch, cfg, params, q_start, perception, net, intr, open_loop, a, moving, on_step)
+
     try:
-        if cfg.task == "grasp":
-            ctrl, q_cmd = _attempt(batch, cfg, params, q_start, perception, net, intr, open_loop, 0,
-                                   np.ones((n, k), bool), on_step)
-            return jax.device_get(jax.vmap(lambda s, c: outcome(s, c, batch.qadr, cfg))(_state(batch, q_cmd), ctrl))
-        return _round(batch, cfg, params, q_start, perception, net, intr, open_loop, on_step)
+        return tasks.get(cfg.task).native_episode(batch, cfg, q_start, attempt)
     finally:
         batch.close()
-
-
-def _state(batch: NativeBatch, q_cmd: jax.Array) -> E.State:
-    """The native state as the E.State the shared outcome functions read (qpos only)."""
-    n = len(batch.models)
-    return E.State(_Qpos(jnp.asarray(batch.qpos, jnp.float32)), q_cmd, jnp.zeros(n),
-                   jnp.asarray(batch.z0, jnp.float32), jnp.asarray(batch.failed))
 
 
 def _attempt(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np.ndarray, perception: Perception,
@@ -227,7 +226,7 @@ def _attempt(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np
         if not open_loop:
             ctrl, look = perceive(ctrl, look)
         for s in range(cfg.steps_per_view):
-            if still:  # --move / --drift (sim.tasks.motion_delta)
+            if still:  # --move / --drift (sim.handling.motion_delta)
                 delta = delta_b(move_t, move_d, params.drift, v * cfg.steps_per_view + s,
                                   moving & ~batch.failed[:, None])
                 batch.shift(np.asarray(delta, np.float64))
@@ -242,34 +241,3 @@ def _attempt(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np
         if on_step is not None:
             on_step(batch, ctrl)
     return ctrl, q_cmd
-
-
-def _round(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np.ndarray, perception: Perception,
-           net: Any, intr: Any, open_loop: bool, on_step: Any) -> dict[str, np.ndarray]:
-    """A clearing round of every env (sim.rollout.make_episode, task "clear"), attempt after attempt."""
-    n, k = len(batch.models), len(batch.qadr)
-    r = jax.vmap(lambda _: T.new_round(k))(jnp.arange(n))
-    tcp0 = robot.fk(jnp.asarray(q_start, jnp.float32))[0]
-    step_b = jax.jit(jax.vmap(lambda r, after, c: clear_step(cfg, batch.index, r, after, c, tcp0)))
-    logs: dict[str, list] = {"active": [], "success": [], "removed": [], "grasp_xyz": []}
-    for a in range(cfg.attempts):
-        active = ~np.asarray(r.done)
-        if not active.any():  # every round has ended: the remaining attempts change nothing
-            for key, v in (("active", False), ("success", False), ("removed", -1)):
-                logs[key].append(np.full(n, v))
-            logs["grasp_xyz"].append(np.full((n, 3), np.nan, np.float32))
-            continue
-        snap = batch.snapshot()
-        ctrl, q_cmd = _attempt(batch, cfg, params, q_start, perception, net, intr, open_loop, a,
-                               ~np.asarray(r.removed), on_step)
-        r, act, ok, lifted = jax.device_get(step_b(r, _state(batch, q_cmd), ctrl))
-        batch.park(np.asarray(lifted))
-        batch.restore(snap, ~np.asarray(act))
-        logs["active"].append(np.asarray(act))
-        logs["success"].append(np.asarray(ok))
-        logs["removed"].append(np.where(lifted.any(1), lifted.argmax(1), -1))
-        logs["grasp_xyz"].append(np.asarray(ctrl.best.xyz))
-    state = _state(batch, jnp.zeros((n, 7)))
-    out = jax.device_get(jax.vmap(lambda s, rr: round_outcome(s, rr, batch.qadr))(state, r))
-    out["obj_xy"] = batch.qpos[:, (batch.qadr[:, None] + np.arange(2)).ravel()].reshape(n, k, 2)
-    return out | {f"log_{key}": np.stack(v, 1) for key, v in logs.items()}

@@ -14,7 +14,7 @@ import mujoco  # noqa: E402
 from sim import controller as C  # noqa: E402
 from sim import env as E  # noqa: E402
 from sim import native  # noqa: E402
-from sim.rollout import Perception  # noqa: E402
+from sim.perception import Perception  # noqa: E402
 
 
 def _draw_grasp(scene: mujoco.MjvScene, plan: Any, i: int, rgba: tuple[float, ...]) -> None:

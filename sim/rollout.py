@@ -1,12 +1,11 @@
 """One jitted batched closed-loop grasp episode: vmap(envs) x scan(control) x scan(physics)."""
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -17,42 +16,10 @@ from mujoco import mjx
 
 from sim import controller as C
 from sim import env as E
+from sim import handling as H
 from sim import robot
-from sim import tasks as T
-
-
-@dataclasses.dataclass(frozen=True)
-class Perception:
-    """A viewpoint -> plan: `observe_mjx(m, d)` (or sim.native's C twin) then the shared
-    `plan(obs, params, net) -> (Plan, look_xy)`; look_xy is where the descent steers."""
-
-    observe_mjx: Callable[[mjx.Model, mjx.Data], Any]
-    plan: Callable[[Any, E.Params, Any], tuple[C.Plan, jax.Array]]
-    body: int  # object 0's body
-    kind: str  # "oracle" | "network"
-    key: str = ""  # everything that shapes the traced program (keys the exported-program cache)
-    bodies: tuple[int, ...] = ()  # oracle: every object's body, in slot order
-
-
-def oracle_perception(bodies: int | Sequence[int]) -> Perception:
-    """Plans from the true pose of the first object still on the table that has a grasp
-    (--mode oracle: a ceiling, and for tests); with every object present, object 0."""
-    bodies = (int(bodies),) if np.ndim(bodies) == 0 else tuple(int(b) for b in bodies)
-    rows = np.asarray(bodies)
-
-    def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
-        return d.xpos[rows], d.xmat[rows].reshape(-1, 3, 3)
-
-    def plan(obs: tuple[jax.Array, jax.Array], params: E.Params, _: Any) -> tuple[C.Plan, jax.Array]:
-        pos, mat = obs
-        grasp = params.grasp[: len(bodies)]
-        ok = T.on_table(pos[:, :2]) & jnp.all(jnp.isfinite(grasp), axis=-1)
-        k = jnp.argmax(ok)  # the first candidate in slot order
-        p = C.oracle_plan(pos[k], mat[k], grasp[k])
-        p = p.replace(valid=p.valid & ok[k], quality=jnp.where(ok[k], p.quality, -1.0))
-        return p, p.xyz[:2]
-
-    return Perception(observe, plan, bodies[0], "oracle", f"oracle bodies={bodies}", bodies)
+from sim import tasks
+from sim.perception import Perception
 
 
 # jitted so its two call sites (descent, final phases) share one trace of mjx.step: halves
@@ -80,7 +47,7 @@ def make_attempt(cfg: E.SimConfig, idx: E.ObjectIndex, perception: Perception, *
 
     def attempt(m: mjx.Model, params: E.Params, state: E.State, q_start: jax.Array, net: Any,
                 a: jax.Array, moving: jax.Array) -> tuple[E.State, C.CtrlState, jax.Array]:
-        qpos, qvel = T.arm_at_start(state.data.qpos, state.data.qvel, q_start)
+        qpos, qvel = H.arm_at_start(state.data.qpos, state.data.qvel, q_start)
         opened = jnp.asarray(robot.FINGER_MAX)
         state = state.replace(data=state.data.replace(qpos=qpos, qvel=qvel), q_cmd=q_start, grip=opened,
                               obj_z0=E.object_heights(state, qadr))
@@ -101,8 +68,8 @@ def make_attempt(cfg: E.SimConfig, idx: E.ObjectIndex, perception: Perception, *
         def approach(carry: tuple, t: jax.Array) -> tuple[tuple, None]:
             state, ctrl, look = carry
             # --move / --drift: the hand (or conveyor) moves the objects in the physics state
-            delta = T.motion_delta(move_t, move_d, params.drift, t, moving & ~state.failed, cfg.move_steps, dt)
-            state = state.replace(data=state.data.replace(qpos=T.shift_objects(state.data.qpos, delta, qadr)))
+            delta = H.motion_delta(move_t, move_d, params.drift, t, moving & ~state.failed, cfg.move_steps, dt)
+            state = state.replace(data=state.data.replace(qpos=H.shift_objects(state.data.qpos, delta, qadr)))
             goal = C.approach_goal(ctrl, look, cfg.pregrasp_offset)
             state, ctrl = control((state, ctrl), goal, fast, opened)
             return (state, ctrl, look), None
@@ -128,82 +95,14 @@ def make_attempt(cfg: E.SimConfig, idx: E.ObjectIndex, perception: Perception, *
     return attempt
 
 
-def attempt_steps(cfg: E.SimConfig) -> int:
-    """Control steps of one attempt (the settling step included)."""
-    return 1 + cfg.episode_steps
-
-
-def clear_step(cfg: E.SimConfig, idx: E.ObjectIndex, r: T.Round, after: E.State,
-               ctrl: C.CtrlState, q_start_tcp: jax.Array) -> tuple[T.Round, jax.Array, jax.Array, jax.Array]:
-    """Bookkeeping after one attempt of a clearing round (shared by both physics paths):
-    (round, active, success, lifted [K]); `after` still holds the lifted objects."""
-    active = ~r.done
-    ok = E.success(after, idx.qadr, cfg)
-    lifted = T.lifted_objects(E.object_heights(after, idx.qadr), after.obj_z0, ok, r.removed, cfg.success_height)
-    seconds = T.attempt_time(attempt_steps(cfg), cfg.control_dt, ctrl.cart[:3], q_start_tcp, cfg.approach_speed)
-    new = T.advance(r, ok, lifted, after.failed, seconds, cfg.max_failures)
-    return T.select(active, new, r), active, ok & active, lifted & active
-
-
 def make_episode(cfg: E.SimConfig, objects: E.ObjectIndex | np.ndarray, perception: Perception, *,
                  open_loop: bool = False) -> Callable[..., dict[str, jax.Array]]:
-    """Pure single-env episode fn(model, params, q_start, net_args) -> outcome dict: one grasp
-    (cfg.task "grasp"; objects may be the qpos addresses alone) or a clearing round, a scan over
-    cfg.attempts attempts ("clear", objects an ObjectIndex)."""
+    """Pure single-env episode fn(model, params, q_start, net_args) -> outcome dict of the task
+    cfg.task (sim.tasks): its attempts, each make_attempt's (objects: an ObjectIndex, or the qpos
+    addresses alone where the task needs no more)."""
     idx = _index(objects)
-    if cfg.task == "clear" and len(idx.dofs) != 6 * len(idx.qadr):
-        raise ValueError("task 'clear' needs the ObjectIndex (sim.env.object_index), not bare qpos addresses")
     attempt = make_attempt(cfg, idx, perception, open_loop=open_loop)
-    qadr, dofs = idx.qadr, idx.dofs
-    k = len(qadr)
-
-    def episode(m: mjx.Model, params: E.Params, q_start: jax.Array, net: Any) -> dict[str, jax.Array]:
-        state = E.reset(m, params, q_start, qadr)
-        if cfg.task == "grasp":
-            state, ctrl, view_xyz = attempt(m, params, state, q_start, net, 0, jnp.ones(k, bool))
-            return outcome(state, ctrl, qadr, cfg) | {"view_xyz": view_xyz}
-        tcp0 = robot.fk(q_start)[0]
-
-        def one(carry: tuple, a: jax.Array) -> tuple[tuple, dict[str, jax.Array]]:
-            state, r = carry
-            after, ctrl, _ = attempt(m, params, state, q_start, net, a, ~r.removed)
-            r, active, ok, lifted = clear_step(cfg, idx, r, after, ctrl, tcp0)
-            qpos, qvel = T.park_objects(after.data.qpos, after.data.qvel, lifted, qadr, dofs)
-            after = after.replace(data=after.data.replace(qpos=qpos, qvel=qvel))
-            state = T.select(active, after, state)  # a finished round's env stays as it was
-            log = {"active": active, "success": ok, "removed": jnp.where(jnp.any(lifted), jnp.argmax(lifted), -1),
-                   "grasp_xyz": ctrl.best.xyz}
-            return (state, r), log
-
-        (state, r), log = jax.lax.scan(one, (state, T.new_round(k)), jnp.arange(cfg.attempts))
-        return round_outcome(state, r, qadr) | {f"log_{key}": v for key, v in log.items()}
-
-    return episode
-
-
-def outcome(state: E.State, ctrl: C.CtrlState, qadr: np.ndarray, cfg: E.SimConfig) -> dict[str, jax.Array]:
-    """Per-env result of a one-grasp episode (shared by the MJX and native paths)."""
-    dz = E.object_heights(state, qadr) - state.obj_z0
-    best = ctrl.best
-    return {
-        "success": E.success(state, qadr, cfg),
-        "failed": state.failed,
-        "lift_dz": jnp.max(dz),
-        "opening": E.finger_opening(state),
-        "grasp_xyz": best.xyz,
-        "grasp_psi": best.psi,
-        "grasp_opening": best.opening,
-        "grasp_quality": best.quality,
-        "grasp_valid": best.valid,
-    }
-
-
-def round_outcome(state: E.State, r: T.Round, qadr: np.ndarray) -> dict[str, jax.Array]:
-    """Per-env result of a clearing round (shared by the MJX and native paths)."""
-    idx = jnp.asarray(qadr)[:, None] + jnp.arange(2)[None, :]
-    return {"success": jnp.all(r.removed), "failed": state.failed, "attempts": r.attempts,
-            "successes": r.successes, "removed": jnp.sum(r.removed), "times_removed": r.times_removed,
-            "sim_time": r.sim_time, "obj_xy": state.data.qpos[idx]}
+    return tasks.get(cfg.task).mjx_episode(cfg, idx, attempt)
 
 
 def make_rollout(cfg: E.SimConfig, objects: E.ObjectIndex | np.ndarray, perception: Perception, in_axes: Any, *,
@@ -274,7 +173,7 @@ def _source_digest() -> str:
     """Hash of every Python source of sim/ and hrg_jax/: any code change retires old programs."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
-    for f in sorted([*root.glob("sim/*.py"), *root.glob("hrg_jax/**/*.py")]):
+    for f in sorted([*root.glob("sim/**/*.py"), *root.glob("hrg_jax/**/*.py")]):
         h.update(f.relative_to(root).as_posix().encode() + f.read_bytes())
     return h.hexdigest()
 

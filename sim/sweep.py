@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -22,70 +22,102 @@ from pathlib import Path
 from typing import Any
 
 from hrg_jax.runtime import setup_cpu_jax
+from sim import tasks
+from sim.stats import wilson_interval
+
+MODES = ("closed", "open", "oracle", "oracle-open")
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """Everything that defines a sweep (the command line's flags: python -m sim.sweep --help)."""
+
+    checkpoint: str | None = None
+    num_envs: int = 16
+    objects: int = 1
+    kinds: str = "box"
+    objects_dir: str | None = None
+    grip_force: float | None = None
+    workspace_half: float = 0.12
+    object_names: str = ""
+    start_height: float = 0.45
+    mode: str = "closed"
+    task: str = "grasp"
+    max_attempts: int = 0
+    max_failures: int = 2
+    move: float = 0.0
+    drift: float = 0.0
+    viewpoint: str = "follow"
+    physics: str = "mjx"
+    resolution: int = 64
+    seed: int = 0
+    devices: int = dataclasses.field(default_factory=lambda: os.cpu_count() or 1)
+    render: int = 0
+    chunk: int = 64
+    no_program_cache: bool = False
+    against: str | None = None
+    out: str = "results/sweep"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"SweepConfig.mode {self.mode!r}: choose from {MODES}")
+        if self.task not in tasks.names():
+            raise ValueError(f"SweepConfig.task {self.task!r}: choose from {tasks.names()}")
+        if self.physics not in ("mjx", "native"):
+            raise ValueError(f"SweepConfig.physics {self.physics!r}: mjx or native")
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """Command-line options of a sweep."""
-    ap = argparse.ArgumentParser(prog="python -m sim.sweep", description=__doc__)
+def parse_args(argv: list[str] | None = None) -> SweepConfig:
+    """Command-line options of a sweep, as its config (every default is SweepConfig's)."""
+    ap = argparse.ArgumentParser(prog="python -m sim.sweep", description=__doc__, argument_default=argparse.SUPPRESS)
     ap.add_argument("--checkpoint", help="exported model DIR or the name of a model of hrg_jax.zoo (hrg_jax.models.load); closed/open modes")
-    ap.add_argument("--num-envs", type=int, default=16)
-    ap.add_argument("--objects", type=int, default=1)
-    ap.add_argument("--kinds", default="box",
+    ap.add_argument("--num-envs", type=int)
+    ap.add_argument("--objects", type=int)
+    ap.add_argument("--kinds",
                     help="object kind of each slot, comma-separated and cycled over the slots "
                          "(box, sphere, capsule_lying, capsule_standing, L, T, U)")
     ap.add_argument("--objects-dir",
                     help="a folder of mesh objects (object folders with a URDF, as YCB, or OBJ/STL/PLY files, "
                          "in metres) instead of --kinds: the object list is swept over the slots, one group "
                          "of --objects objects per compiled batch, --num-envs envs per group")
-    ap.add_argument("--grip-force", type=float, default=None,
+    ap.add_argument("--grip-force", type=float,
                     help="N a finger when the hand closes, the command ramped over the close phase (the Franka "
                          "hand: up to 70); 0: the position servo to "
                          "closed, 2-7 N a finger, with which the primitive-kind tables were measured (default: "
                          "20 with --objects-dir, else 0)")
-    ap.add_argument("--workspace-half", type=float, default=0.12,
+    ap.add_argument("--workspace-half", type=float,
                     help="object centres within +-W m of the workspace centre (5 YCB objects need 0.16)")
-    ap.add_argument("--object-names", default="",
+    ap.add_argument("--object-names",
                     help="with --objects-dir: a comma list of the folder's objects to use (default: all)")
-    ap.add_argument("--start-height", type=float, default=0.45, help="z_max of the TCP (m)")
-    ap.add_argument("--mode", choices=("closed", "open", "oracle", "oracle-open"), default="closed",
+    ap.add_argument("--start-height", type=float, help="z_max of the TCP (m)")
+    ap.add_argument("--mode", choices=MODES,
                     help="closed/open: the network re-predicts at each viewpoint / once at z_max; oracle / "
                          "oracle-open: the true pose, re-read at each viewpoint / read once at z_max")
-    ap.add_argument("--task", choices=("grasp", "clear"), default="grasp",
+    ap.add_argument("--task", choices=tasks.names(),
                     help="grasp: one attempt per env; clear: attempts until the table is clear, "
                          "--max-failures consecutive failures or --max-attempts (paper §IV)")
-    ap.add_argument("--max-attempts", type=int, default=0, help="clear: attempts per env (0: objects + 2)")
-    ap.add_argument("--max-failures", type=int, default=2, help="clear: consecutive failures that end a round")
-    ap.add_argument("--move", type=float, default=0.0,
+    ap.add_argument("--max-attempts", type=int, help="clear: attempts per env (0: objects + 2)")
+    ap.add_argument("--max-failures", type=int, help="clear: consecutive failures that end a round")
+    ap.add_argument("--move", type=float,
                     help="a hand displaces each object by up to D m at a random time of the descent")
-    ap.add_argument("--drift", type=float, default=0.0,
+    ap.add_argument("--drift", type=float,
                     help="objects slide at V m/s in a random direction during the descent (a conveyor)")
-    ap.add_argument("--viewpoint", choices=("follow", "entropy"), default="follow")
-    ap.add_argument("--physics", choices=("mjx", "native"), default="mjx")
-    ap.add_argument("--resolution", type=int, default=64, help="square depth image (pixels)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
+    ap.add_argument("--viewpoint", choices=("follow", "entropy"))
+    ap.add_argument("--physics", choices=("mjx", "native"))
+    ap.add_argument("--resolution", type=int, help="square depth image (pixels)")
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--devices", type=int,
                     help="CPU: virtual devices to shard envs over (default: one per core; MJX's small "
                          "ops use one thread each, so two devices ran 1.5x faster on 2 cores; 0: XLA's default)")
-    ap.add_argument("--render", type=int, default=0, help="write a video of the first K rollouts")
-    ap.add_argument("--chunk", type=int, default=64,
+    ap.add_argument("--render", type=int, help="write a video of the first K rollouts")
+    ap.add_argument("--chunk", type=int,
                     help="MJX: envs per compiled batch; larger sweeps run chunk after chunk")
     ap.add_argument("--no-program-cache", action="store_true",
                     help="always trace the rollout (default: reuse the exported program of an earlier run)")
     ap.add_argument("--against", help="an earlier sweep's DIR (e.g. the other --physics) with the same envs: "
                                       "report env-by-env agreement of the outcomes, overall and per object")
-    ap.add_argument("--out", default="results/sweep")
-    return ap.parse_args(argv)
+    ap.add_argument("--out")
+    return SweepConfig(**vars(ap.parse_args(argv)))
 
 
 def parse_kinds(text: str) -> tuple[str, ...]:
@@ -105,7 +137,7 @@ def object_groups(names: tuple[str, ...], slots: int) -> list[tuple[str, ...]]:
     return [tuple(names[(g * slots + k) % n] for k in range(slots)) for g in range(-(-n // slots))]
 
 
-def grip_force(args: argparse.Namespace) -> float:
+def grip_force(args: SweepConfig) -> float:
     """--grip-force, or its default: 20 N a finger for mesh objects (a 0.6-0.9 kg bottle or drill
     slips from the servo's 4 N), the position servo (0) for the primitive kinds."""
     if args.grip_force is not None:
@@ -115,12 +147,11 @@ def grip_force(args: argparse.Namespace) -> float:
     return 20.0 if args.objects_dir else 0.0
 
 
-def sweep_configs(args: argparse.Namespace) -> list[Any]:
+def sweep_configs(args: SweepConfig) -> list[Any]:
     """The SimConfig of each compiled group: one from --kinds, or one per object group of --objects-dir."""
     from sim import env as E
 
-    clear = args.task == "clear"
-    attempts = (args.max_attempts or args.objects + 2) if clear else 1
+    attempts = tasks.get(args.task).attempts(args.objects, args.max_attempts)
     common = dict(num_objects=args.objects, start_height=args.start_height, task=args.task, attempts=attempts,
                   max_failures=args.max_failures, grip_force=grip_force(args), workspace_half=args.workspace_half)
     try:
@@ -143,7 +174,7 @@ def sweep_configs(args: argparse.Namespace) -> list[Any]:
                          f"--max-attempts {args.max_attempts} --max-failures {args.max_failures}: {e}") from None
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+def run(args: SweepConfig) -> dict[str, Any]:
     """Run one sweep; returns the summary (and writes summary.json, outcomes.csv)."""
     setup_cpu_jax(args.devices)
     from hrg_jax import distributed  # jax is imported after the XLA flags are set
@@ -154,7 +185,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     from sim import env as E
 
-    clear = args.task == "clear"
+    task = tasks.get(args.task)
     if args.move < 0 or args.drift < 0:
         raise SystemExit(f"--move {args.move} and --drift {args.drift} must be >= 0 (m, m/s)")
     configs = sweep_configs(args)
@@ -193,10 +224,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     if args.objects_dir:
         summary |= {"objects_dir": args.objects_dir, "groups": objects, "envs_per_group": args.num_envs}
-        summary |= object_summary(out, env_objects, args.task, cfg)
-    if clear:
-        summary |= clear_summary(out, args.objects, run_s)
-    rows = outcome_rows(out, env_objects, clear, args.objects)
+        summary |= object_summary(out, env_objects, task, cfg)
+    summary |= task.summary(out, args.objects, run_s)
+    rows = outcome_rows(out, env_objects, task, args.objects)
     if args.against:  # this sweep's rows against the other's
         from sim import agree
 
@@ -215,7 +245,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
-def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[str, Any], dict[str, Any], dict]:
+def simulate(args: SweepConfig, cfg: Any, env_start: int) -> tuple[dict[str, Any], dict[str, Any], dict]:
     """Envs env_start..env_start+num_envs-1 of one compiled group (cfg): (outcomes, info, model spec);
     info holds the timings and what --render re-runs (perception, network, intrinsics, model, start pose)."""
     import jax
@@ -227,6 +257,7 @@ def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[s
     from sim import controller as C
     from sim import env as E
     from sim import rollout as R
+    from sim.perception import oracle_perception
 
     motion = {"move": args.move, "drift": args.drift}
     if args.physics == "mjx" and any(k.startswith("capsule") for k in cfg.kinds):
@@ -250,7 +281,7 @@ def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[s
     intr = cam.intrinsics(args.resolution)
     net, spec = None, {}
     if args.mode.startswith("oracle"):
-        perception = R.oracle_perception(bodies)
+        perception = oracle_perception(bodies)
     else:
         if not args.checkpoint:
             raise SystemExit(f"--mode {args.mode} needs --checkpoint DIR (an exported model)")
@@ -310,23 +341,17 @@ def simulate(args: argparse.Namespace, cfg: Any, env_start: int) -> tuple[dict[s
     return out, info, spec
 
 
-def object_summary(out: dict[str, Any], env_objects: list[list[str]], task: str, cfg: Any) -> dict[str, Any]:
-    """Per object of an --objects-dir sweep: envs, successes (grasp task: the env's first slot's
-    object, which the oracle grasps first; clear: objects removed of those placed), the rate and
-    its Wilson interval, whether the labeller found any grasp (an oracle grasp exists)."""
+def object_summary(out: dict[str, Any], env_objects: list[list[str]], task: Any, cfg: Any) -> dict[str, Any]:
+    """Per object of an --objects-dir sweep: envs, successes (the task's per-object outcomes:
+    grasp, the env's first slot's object, which the oracle grasps first; clear, objects removed
+    of those placed), the rate and its Wilson interval, whether the labeller found any grasp (an
+    oracle grasp exists)."""
     rows: dict[str, dict[str, Any]] = {}
     for i, objs in enumerate(env_objects):
-        if task == "clear":
-            removed = {int(r) for a, s, r in zip(out["log_active"][i], out["log_success"][i], out["log_removed"][i])
-                       if a and s}
-            for k, name in enumerate(objs):
-                r = rows.setdefault(name, {"placed": 0, "successes": 0})
-                r["placed"] += 1
-                r["successes"] += int(k in removed)
-        else:
-            r = rows.setdefault(objs[0], {"placed": 0, "successes": 0})
+        for name, ok in task.object_outcomes(out, i, objs):
+            r = rows.setdefault(name, {"placed": 0, "successes": 0})
             r["placed"] += 1
-            r["successes"] += int(out["success"][i])
+            r["successes"] += int(ok)
     from sim import oracle
 
     for name, r in rows.items():  # holdability depends on the scene world's settings, not the group
@@ -341,53 +366,9 @@ def object_summary(out: dict[str, Any], env_objects: list[list[str]], task: str,
             "holdable_ci95": list(wilson_interval(wins, placed)), "holdable_envs": placed}
 
 
-def clear_summary(out: dict[str, Any], objects: int, run_s: float) -> dict[str, Any]:
-    """Clutter-removal metrics of a clearing sweep (VGN): pooled grasp success rate (successes /
-    attempts) and declutter rate (objects removed / objects placed), each with a Wilson 95%
-    interval; mean attempts; simulated robot time. success_rate / ci95 become the grasp success rate."""
-    import numpy as np
-
-    n = len(out["success"])
-    att, wins, removed = int(out["attempts"].sum()), int(out["successes"].sum()), int(out["removed"].sum())
-    cleared = np.asarray(out["success"], bool)
-    g, d = wilson_interval(wins, att), wilson_interval(removed, n * objects)
-    return {
-        "grasp_success_rate": wins / max(att, 1), "grasp_ci95": list(g),
-        "declutter_rate": removed / (n * objects), "declutter_ci95": list(d),
-        "attempts": att, "grasp_successes": wins, "objects_removed": removed, "objects_placed": n * objects,
-        "mean_attempts": att / n, "tables_cleared": int(cleared.sum()),
-        "sim_time_s": float(np.mean(out["sim_time"])),  # simulated robot seconds per round
-        "time_to_clear_s": float(np.mean(out["sim_time"][cleared])) if cleared.any() else None,
-        "time_per_object_s": float(np.sum(out["sim_time"]) / removed) if removed else None,
-        "success_rate": wins / max(att, 1), "ci95": list(g), "successes": wins, "grasps_per_s": att / run_s,
-    }
-
-
-CLEAR_COLUMNS = ("env", "objects", "cleared", "failed_nan", "attempts", "successes", "removed", "placed",
-                 "sim_time_s", "attempt_log")
-GRASP_COLUMNS = ("env", "objects", "success", "failed_nan", "lift_dz", "opening", "grasp_x", "grasp_y",
-                 "grasp_z", "grasp_psi", "grasp_opening", "grasp_quality", "grasp_valid")
-
-
-def outcome_rows(out: dict[str, Any], env_objects: list[list[str]], clear: bool, placed: int) -> list[dict[str, str]]:
-    """outcomes.csv's rows, as strings, one per env: a clearing sweep's with its attempt log (S<k> a
-    success that removed object k, F a failure), else one grasp's."""
-    rows = []
-    for i, objs in enumerate(env_objects):
-        if clear:
-            log = [f"S{int(r)}" if s else "F" for a, s, r in
-                   zip(out["log_active"][i], out["log_success"][i], out["log_removed"][i]) if a]
-            vals = [i, "+".join(objs), int(out["success"][i]), int(out["failed"][i]), int(out["attempts"][i]),
-                    int(out["successes"][i]), int(out["removed"][i]), placed, f"{out['sim_time'][i]:.2f}",
-                    " ".join(log)]
-        else:
-            x, y, z = (float(v) for v in out["grasp_xyz"][i])
-            vals = [i, "+".join(objs), int(out["success"][i]), int(out["failed"][i]), f"{out['lift_dz'][i]:.5f}",
-                    f"{out['opening'][i]:.5f}", f"{x:.5f}", f"{y:.5f}", f"{z:.5f}",
-                    f"{out['grasp_psi'][i]:.4f}", f"{out['grasp_opening'][i]:.5f}",
-                    f"{out['grasp_quality'][i]:.4f}", int(out["grasp_valid"][i])]
-        rows.append(dict(zip(CLEAR_COLUMNS if clear else GRASP_COLUMNS, map(str, vals))))
-    return rows
+def outcome_rows(out: dict[str, Any], env_objects: list[list[str]], task: Any, placed: int) -> list[dict[str, str]]:
+    """outcomes.csv's rows, as strings, one per env, in the task's columns (sim.tasks)."""
+    return [dict(zip(task.COLUMNS, map(str, task.row(out, i, objs, placed)))) for i, objs in enumerate(env_objects)]
 
 
 def write(out_dir: Path, summary: dict[str, Any], rows: list[dict[str, str]]) -> None:
@@ -403,12 +384,9 @@ def write(out_dir: Path, summary: dict[str, Any], rows: list[dict[str, str]]) ->
 def main(argv: list[str] | None = None) -> None:
     """CLI entry point: run, print the summary."""
     s = run(parse_args(argv))
-    if s["task"] == "clear":
-        g, d = s["grasp_ci95"], s["declutter_ci95"]
-        print(f"clear {s['mode']}/{s['physics']}: grasp success {s['grasp_success_rate']:.3f} ({g[0]:.3f}-{g[1]:.3f}, "
-              f"{s['attempts']} attempts), declutter {s['declutter_rate']:.3f} ({d[0]:.3f}-{d[1]:.3f}), "
-              f"{s['tables_cleared']}/{s['num_envs']} tables cleared, {s['mean_attempts']:.2f} attempts/env, "
-              f"simulated time to clear {s['time_to_clear_s']} s, run {s['run_s']:.1f} s")
+    line = tasks.get(s["task"]).report(s)
+    if line:
+        print(line)
     if "per_object" in s:
         for name, r in s["per_object"].items():
             print(f"  {name}: {r['successes']}/{r['placed']}" + (f" (not holdable: {r['reason']})" if r["reason"] else ""))

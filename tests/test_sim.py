@@ -12,6 +12,7 @@ from sim import controller as C
 from sim import env as E
 from sim import robot
 from sim import rollout as R
+from sim.perception import oracle_perception
 
 CFG = E.SimConfig()  # one config for every rollout test: one compile, shared via the cache
 NUM_ENVS = 4
@@ -173,7 +174,7 @@ def oracle_batch(tmp_path_factory: pytest.TempPathFactory) -> dict:
     mb, in_axes = E.batch_model(m, params, idx)
     q0 = jnp.asarray(C.start_pose(CFG.start_height))
     cache = tmp_path_factory.mktemp("sim_programs")
-    fn, timing = R.compile_rollout(CFG, mj, idx.qadr, R.oracle_perception(int(idx.bodies[0])), in_axes,
+    fn, timing = R.compile_rollout(CFG, mj, idx.qadr, oracle_perception(int(idx.bodies[0])), in_axes,
                                    (mb, params, q0, None), cache_dir=cache)
     assert timing["export_cache"] == "miss"
     out = jax.device_get(fn(mb, params, q0, None))
@@ -187,7 +188,7 @@ def test_second_compile_loads_the_exported_program(oracle_batch: dict) -> None:
     b = oracle_batch
     mb, _ = E.batch_model(b["m"], b["params"], b["idx"])
     args = (mb, b["params"], b["q0"], None)
-    perception = R.oracle_perception(int(b["idx"].bodies[0]))
+    perception = oracle_perception(int(b["idx"].bodies[0]))
     fn, timing = R.compile_rollout(CFG, b["mj"], b["idx"].qadr, perception, b["in_axes"], args, cache_dir=b["cache"])
     assert timing["export_cache"] == "hit" and timing["trace_s"] < 5.0, timing
     out = jax.device_get(fn(*args))
@@ -230,7 +231,7 @@ def test_native_physics_agrees_with_mjx(oracle_batch: dict) -> None:
     b = oracle_batch
     mj = E.build_model(CFG)
     out = native.run_native(CFG, mj, b["params"], np.asarray(b["q0"]),
-                            R.oracle_perception(int(b["idx"].bodies[0])))
+                            oracle_perception(int(b["idx"].bodies[0])))
     np.testing.assert_array_equal(out["success"], b["out"]["success"])
     np.testing.assert_allclose(out["lift_dz"], b["out"]["lift_dz"], atol=0.01)
     np.testing.assert_allclose(out["grasp_xyz"], b["out"]["grasp_xyz"], atol=3e-3)

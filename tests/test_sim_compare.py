@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim import compare, sweep
+from sim import compare, stats, sweep
 
 
 def test_compare_grid_report_and_resume(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -16,7 +16,7 @@ def test_compare_grid_report_and_resume(tmp_path: Path, monkeypatch: pytest.Monk
     def fake_run(args):  # noqa: ANN001, ANN202  (stands in for a physics sweep)
         calls.append([args.checkpoint, args.mode, str(args.start_height), str(args.objects)])
         wins = 300 if args.mode == "closed" else 200
-        lo, hi = sweep.wilson_interval(wins, args.num_envs)
+        lo, hi = stats.wilson_interval(wins, args.num_envs)
         out = Path(args.out)
         out.mkdir(parents=True)
         summary = {"num_envs": args.num_envs, "success_rate": wins / args.num_envs, "ci95": [lo, hi],

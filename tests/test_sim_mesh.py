@@ -17,6 +17,7 @@ from sim import controller as C
 from sim import env as E
 from sim import native
 from sim import rollout as R
+from sim.perception import oracle_perception
 
 URDF = """<?xml version="1.0" ?>
 <robot name="model.urdf">
@@ -122,7 +123,7 @@ def test_mesh_object_grasped_alike_on_mjx_and_native(objects_dir: Path) -> None:
     assert np.all((friction >= 0.9 * 0.8 - 1e-6) & (friction <= 0.9 * 1.2 + 1e-6))
     assert np.all(np.isfinite(np.asarray(params.grasp)))
     q0 = C.start_pose(cfg.start_height)
-    perception = R.oracle_perception(idx.bodies)
+    perception = oracle_perception(idx.bodies)
     nat = native.run_native(cfg, mj, params, q0, perception)
     assert nat["success"].all(), nat["lift_dz"]
     m = mjx.put_model(mj)

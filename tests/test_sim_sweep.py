@@ -14,14 +14,14 @@ from sim import camera as cam
 from sim import controller as C
 from sim import env as E
 from sim import native
-from sim import sweep
+from sim import stats, sweep
 
 
 def test_wilson_interval() -> None:
     """Known values: 8/10 -> (0.490, 0.943); 0/n and n/n stay inside [0, 1]."""
-    lo, hi = sweep.wilson_interval(8, 10)
+    lo, hi = stats.wilson_interval(8, 10)
     assert abs(lo - 0.4902) < 1e-3 and abs(hi - 0.9433) < 1e-3
-    assert sweep.wilson_interval(0, 5)[0] == 0.0 and sweep.wilson_interval(5, 5)[1] == 1.0
+    assert stats.wilson_interval(0, 5)[0] == 0.0 and stats.wilson_interval(5, 5)[1] == 1.0
 
 
 def test_native_oracle_sweep_writes_outputs(tmp_path: Path) -> None:

@@ -1,20 +1,17 @@
-"""The paper's two robot tasks (§IV) as pure pieces shared by the MJX and native paths.
+"""What moves in the physics state besides the physics, shared by every task (sim.tasks) on the
+MJX and native paths: pure pieces.
 
-- Clearing a table: attempts repeat until the table is clear, `max_failures` consecutive
-  failures or `attempts` attempts (VGN's clutter-removal rounds). An object lifted by a
-  successful attempt is removed: parked out of the workspace, at rest. A failed attempt leaves
-  the scene as physics left it. The arm starts every attempt at z_max (moved there directly;
-  the return is timed at the approach speed, see attempt_time).
 - Objects that move: a hand displaces each object by up to D metres at a random control step
   of the descent (--move D), or objects slide at a constant speed (--drift V, a conveyor).
   Both change the objects' poses in the physics state, not a label.
+- The arm set back to its start pose (z_max) before an attempt, and objects parked out of the
+  workspace once removed (a clearing round, sim.tasks.clear).
 """
 from __future__ import annotations
 
 import numpy as np
 import jax
 import jax.numpy as jnp
-from flax import struct
 
 from sim import robot
 
@@ -91,54 +88,6 @@ def arm_at_start(qpos: jax.Array, qvel: jax.Array, q_start: jax.Array) -> tuple[
 def on_table(obj_xy: jax.Array) -> jax.Array:
     """[K] bool: objects not parked."""
     return jnp.linalg.norm(obj_xy, axis=-1) < IN_WORKSPACE
-
-
-def attempt_time(steps: int, dt: float, tcp_end: jax.Array, tcp_start: jax.Array, speed: float) -> jax.Array:
-    """Simulated robot seconds of one attempt: its control steps, plus the return from where it
-    ended to z_max at the approach speed (the return itself is not simulated)."""
-    return steps * dt + jnp.linalg.norm(tcp_end - tcp_start) / speed
-
-
-@struct.dataclass
-class Round:
-    """Per-env counters of a clearing round."""
-
-    removed: jax.Array  # [K] bool: parked
-    times_removed: jax.Array  # [K] int: how often each object was counted as removed (tests: 1)
-    attempts: jax.Array  # [] int
-    successes: jax.Array  # [] int
-    consecutive: jax.Array  # [] int: consecutive failures
-    done: jax.Array  # [] bool
-    sim_time: jax.Array  # [] s
-
-
-def new_round(k: int) -> Round:
-    """Counters before the first attempt."""
-    z = jnp.asarray(0, jnp.int32)
-    return Round(jnp.zeros(k, bool), jnp.zeros(k, jnp.int32), z, z, z, jnp.asarray(False), jnp.asarray(0.0))
-
-
-def lifted_objects(heights: jax.Array, z0: jax.Array, success: jax.Array, removed: jax.Array,
-                   success_height: float) -> jax.Array:
-    """[K] objects a successful attempt removes: those lifted >= success_height (usually one)."""
-    # a select rather than a chain of boolean ands: XLA's CPU backend failed to compile the
-    # fused [16, 5] boolean and-and of the native round (LLVM "Cannot select", jaxlib 0.12.1)
-    return jnp.where(success & (heights - z0 >= success_height), ~removed, False)
-
-
-def advance(r: Round, success: jax.Array, lifted: jax.Array, failed: jax.Array, seconds: jax.Array,
-            max_failures: int) -> Round:
-    """Counters after one attempt of an active env (the caller keeps them where inactive)."""
-    removed = r.removed | lifted
-    consecutive = jnp.where(success, 0, r.consecutive + 1)
-    done = jnp.all(removed) | (consecutive >= max_failures) | failed
-    return Round(removed, r.times_removed + lifted.astype(jnp.int32), r.attempts + 1,
-                 r.successes + success.astype(jnp.int32), consecutive, done, r.sim_time + seconds)
-
-
-def select(active: jax.Array, new: object, old: object) -> object:
-    """new where active else old, leaf by leaf (vmap-friendly: no lax.cond)."""
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), new, old)
 
 
 SimConfigLike = object  # sim.env.SimConfig (not imported: env imports this module)
