@@ -38,6 +38,8 @@ def make_step(model: str, channels: int, size: int, batch: int):
     import optax
 
     from hrg_jax import models
+    from hrg_jax.models import conv_ops
+    from hrg_jax.runtime import kernel_gradient_form
 
     module = models.get(model, input_channels=channels)
     tx = optax.adamw(1e-4, weight_decay=5e-2)  # paper §III
@@ -45,11 +47,14 @@ def make_step(model: str, channels: int, size: int, batch: int):
         from hrg_jax.train import init_state, make_train_step
 
         state = init_state(module, tx, jax.random.key(0), channels, size)
-        return jax.jit(make_train_step(module, tx, "mse"), donate_argnums=0), state, "hrg_jax.train.make_train_step"
+        step = make_train_step(module, tx, "mse", kernel_gradient=kernel_gradient_form())
+        return jax.jit(step, donate_argnums=0), state, "hrg_jax.train.make_train_step"
     except ImportError:
         pass
     variables = module.init(jax.random.key(0), jnp.zeros((1, size, size, channels)), train=False)
     state = (variables["params"], variables.get("batch_stats", {}), tx.init(variables["params"]))
+
+    form = kernel_gradient_form()  # as training takes it (hrg_jax.train)
 
     def step(state, b):
         params, stats, opt = state
@@ -59,7 +64,8 @@ def make_step(model: str, channels: int, size: int, batch: int):
                                     mutable=["batch_stats"])
             return sum(jnp.mean((out[k] - b[k]) ** 2) for k in ("pos", "cos", "sin", "width")), upd
 
-        (loss, upd), g = jax.value_and_grad(loss_fn, has_aux=True)(params)
+        with conv_ops.kernel_gradients(form):
+            (loss, upd), g = jax.value_and_grad(loss_fn, has_aux=True)(params)
         u, opt = tx.update(g, opt, params)
         return (optax.apply_updates(params, u), upd.get("batch_stats", {}), opt), {"loss": loss}
 

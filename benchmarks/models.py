@@ -81,6 +81,8 @@ def jax_setup(contender: str, name: str, task: str, size: int, batch: int, c: in
     import optax
 
     from hrg_jax import models
+    from hrg_jax.models import conv_ops
+    from hrg_jax.runtime import kernel_gradient_form
     from hrg_jax.models.layers import HEADS
 
     flags = os.environ.get("XLA_FLAGS", "")  # as XLA will read them (the backend starts below)
@@ -104,8 +106,11 @@ def jax_setup(contender: str, name: str, task: str, size: int, batch: int, c: in
         loss = sum(jnp.mean(optax.huber_loss(out[k], y[k])) for k in HEADS)  # = smooth-L1, beta 1
         return loss, upd.get("batch_stats", s)
 
+    form = kernel_gradient_form()  # as training takes it (hrg_jax.train)
+
     def step(p: Any, s: Any, o: Any, x: jax.Array, y: dict) -> tuple:
-        (loss, s), g = jax.value_and_grad(loss_fn, has_aux=True)(p, s, x, y)
+        with conv_ops.kernel_gradients(form):
+            (loss, s), g = jax.value_and_grad(loss_fn, has_aux=True)(p, s, x, y)
         u, o = tx.update(g, o, p)
         return optax.apply_updates(p, u), s, o, loss
 

@@ -42,6 +42,13 @@ def eigen_convolutions_in_effect() -> bool:
     return "-LIBRARY_FUSION_TYPE_INDIVIDUAL_CONVOLUTION" in os.environ.get("XLA_FLAGS", "")
 
 
+def kernel_gradient_form() -> str:
+    """The convolutions' kernel-gradient form for this process (hrg_jax.models.conv_ops.kernel_gradients):
+    "xla" (XLA's own for wide k x k convs, 2-4x faster there) under Eigen's convolutions, else
+    "product". Entry points that take gradients pass it on; the models never read the flags."""
+    return "xla" if eigen_convolutions_in_effect() else "product"
+
+
 def route_convolutions() -> bool:
     """Append EIGEN_CONVOLUTIONS to XLA_FLAGS where `eigen_convolutions_faster` says so, before jax
     starts its backends; True if appended. Left alone when XLA_FLAGS already chooses YNNPACK's

@@ -40,7 +40,8 @@ from hrg_jax.eval_pass import TRAIN_KEYS, evaluate_loader, make_eval_step
 from hrg_jax.losses import MAPS, maps_loss
 from hrg_jax.pipeline import make_loaders, training_pixel_scale, write_bad_log
 from hrg_jax.placement import Placement, any_process
-from hrg_jax.runtime import configure_xla, use_compile_cache
+from hrg_jax.models.conv_ops import kernel_gradients
+from hrg_jax.runtime import configure_xla, kernel_gradient_form, use_compile_cache
 
 log = logging.getLogger("hrg_jax.train")
 
@@ -76,8 +77,11 @@ def init_state(module: Any, tx: optax.GradientTransformation, key: jax.Array, in
     return TrainState(jnp.zeros((), jnp.int32), params, variables.get("batch_stats", {}), tx.init(params))
 
 
-def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str, width_loss: str = "all") -> Callable:
-    """The pure step `(state, batch) -> (state, metrics)`; the loss sums the four maps."""
+def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str, width_loss: str = "all",
+                    kernel_gradient: str = "product") -> Callable:
+    """The pure step `(state, batch) -> (state, metrics)`; the loss sums the four maps.
+    kernel_gradient: the convolutions' kernel-gradient form (conv_ops.kernel_gradients; the same
+    gradient either way, its last bits and speed differ)."""
 
     def step(state: TrainState, batch: Mapping[str, jax.Array]) -> tuple[TrainState, dict[str, jax.Array]]:
         def loss_fn(params: Any) -> tuple[jax.Array, tuple[dict[str, jax.Array], Any]]:
@@ -88,7 +92,8 @@ def make_train_step(module: Any, tx: optax.GradientTransformation, loss: str, wi
             parts = maps_loss(out, batch, loss, width_loss)
             return sum(parts.values()), (parts, updates.get("batch_stats", {}))
 
-        (total, (parts, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        with kernel_gradients(kernel_gradient):
+            (total, (parts, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         new_state = TrainState(state.step + 1, params, new_stats, opt_state)
@@ -263,7 +268,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
             print(f"[train] resuming {workdir} at step {meta['step']} (epoch {meta['data']['epoch']})", flush=True)
     state = tree_to_state(tree)
 
-    step_fn = jax.jit(make_train_step(module, tx, cfg.loss, cfg.width_loss), donate_argnums=0,
+    step_fn = jax.jit(make_train_step(module, tx, cfg.loss, cfg.width_loss, kernel_gradient_form()), donate_argnums=0,
                       in_shardings=(placement.replicated, placement.batch),
                       out_shardings=(placement.replicated, placement.replicated))
     eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss),  # replicated out: every process reads it

@@ -188,20 +188,43 @@ def test_hrgnet_training_step_matches_torch() -> None:
     (9, 3, 4, 2, 3), (5, 2, 2, 3, 2), (4, 2, 1, 2, 3), (1, 2, 0, 3, 4), (2, 1, 0, 2, 5),  # im2col
     (3, 1, 1, 6, 6), (3, 2, 1, 5, 7), (2, 1, 0, 5, 8)])  # XLA's own with Eigen's convolutions
 @pytest.mark.parametrize("eigen", [False, True])
-def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: int, cin: int, cout: int, eigen: bool,
-                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+def test_conv_kernel_gradient_as_a_product_equals_autodiff(k: int, s: int, p: int, cin: int, cout: int,
+                                                           eigen: bool) -> None:
     # With Eigen's convolutions k x k convs wider than 4 channels keep XLA's own kernel gradient.
-    monkeypatch.setattr(conv_ops, "eigen_convolutions_in_effect", lambda: eigen)
     rng = np.random.default_rng(7)
     x = jnp.asarray(rng.normal(size=(3, 11, 12, cin)), jnp.float32)
     w = jnp.asarray(rng.normal(size=(k, k, cin, cout)), jnp.float32)
     pad = ((p, p), (p, p))
-    y, vjp = jax.vjp(lambda x, w: conv_ops.xla_conv(x, w, s, pad), x, w)
     y0, vjp0 = jax.vjp(lambda x, w: conv_ops.lax_conv(x, w, s, pad), x, w)
-    g = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
+    g = jnp.asarray(rng.normal(size=y0.shape), jnp.float32)
+    with conv_ops.kernel_gradients("xla" if eigen else "product"):
+        y, vjp = jax.vjp(lambda x, w: conv_ops.xla_conv(x, w, s, pad), x, w)
+        grads = vjp(g)
     np.testing.assert_array_equal(np.asarray(y), np.asarray(y0))
-    for got, ref in zip(vjp(g), vjp0(g)):
+    for got, ref in zip(grads, vjp0(g)):
         np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-5, atol=1e-4)
+
+
+def test_kernel_gradient_form_is_the_callers_not_the_process_flags(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The traced gradient of a wide 3x3 conv follows kernel_gradients() alone: the same jaxpr
+    whatever XLA_FLAGS say, XLA's own kernel gradient (one more convolution) only under "xla"."""
+    x, w = jnp.ones((1, 8, 8, 6)), jnp.ones((3, 3, 6, 6))
+    loss = lambda w: jnp.sum(conv_ops.xla_conv(x, w, 1, ((1, 1), (1, 1))) ** 2)
+
+    def traced(form: str) -> str:
+        with conv_ops.kernel_gradients(form):
+            return str(jax.make_jaxpr(jax.grad(loss))(w))
+
+    texts = {}
+    for flags in ("", "--xla_cpu_experimental_ynn_fusion_type=-LIBRARY_FUSION_TYPE_INDIVIDUAL_CONVOLUTION"):
+        monkeypatch.setenv("XLA_FLAGS", flags)
+        texts[flags] = (traced("product"), traced("xla"), str(jax.make_jaxpr(jax.grad(loss))(w)))
+    (a, b, default), again = texts.values()
+    assert again == (a, b, default) and default == a, "the flags change nothing; the default is the product"
+    assert b.count("conv_general_dilated") == a.count("conv_general_dilated") + 1
+    with pytest.raises(ValueError, match="choose from"):
+        with conv_ops.kernel_gradients("eigen"):
+            pass
 
 
 @pytest.mark.parametrize("n, k, o, max_bytes", [(6, 40, 3, 64 << 20), (6, 3, 40, 64 << 20), (5, 8, 8, 600), (1, 4, 4, 64)])

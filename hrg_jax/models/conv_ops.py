@@ -7,14 +7,14 @@ oneDNN dot (bfloat16 on CPU), `xla_conv` and `shift_conv` carry written-out grad
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import functools
-from typing import Any
+from typing import Any, Iterator
 
 import jax
 import jax.numpy as jnp
 from jax import lax
-
-from hrg_jax.runtime import eigen_convolutions_in_effect
 
 Array = jax.Array
 Dtype = Any
@@ -108,6 +108,27 @@ NARROW_INPUT_CHANNELS = 4
 # does everything under YNNPACK's convolutions, where XLA's ran 3-10x slower on large maps.
 NARROW_CHANNELS = 4
 
+# Which kernel gradient `xla_conv` writes for those wide k x k convs: "product" (the written-out
+# one, every conv) or "xla" (XLA's own there). The caller that takes the gradient chooses, for
+# the convolution library its process runs (training: hrg_jax.runtime.kernel_gradient_form), by
+# tracing the gradient inside `kernel_gradients(form)`; nothing here reads the process's flags.
+KERNEL_GRADIENTS = ("product", "xla")
+_kernel_gradient: contextvars.ContextVar[str] = contextvars.ContextVar("kernel_gradient", default="product")
+
+
+@contextlib.contextmanager
+def kernel_gradients(form: str) -> Iterator[None]:
+    """Gradients of `xla_conv` traced inside this block take the kernel-gradient ``form``
+    ("product" or "xla", see KERNEL_GRADIENTS). Put it inside the traced function (around its
+    jax.grad), so that the form is part of what the jitted function was traced with."""
+    if form not in KERNEL_GRADIENTS:
+        raise ValueError(f"kernel gradient form {form!r}: choose from {KERNEL_GRADIENTS}")
+    token = _kernel_gradient.set(form)
+    try:
+        yield
+    finally:
+        _kernel_gradient.reset(token)
+
 
 def lax_conv(x: Array, w: Array, stride: int, padding: Padding) -> Array:
     """XLA's own NHWC convolution by an HWIO kernel (with XLA's own gradient)."""
@@ -135,7 +156,7 @@ def _xla_conv_fwd(x: Array, w: Array, stride: int, padding: Padding) -> tuple[Ar
 def _xla_conv_bwd(stride: int, padding: Padding, res: tuple[Array, Array], g: Array) -> tuple[Array, Array]:
     x, w = res
     kh, kw, cin, cout = w.shape
-    xla_kernel_grad = (kh > 1 or kw > 1) and min(cin, cout) > NARROW_CHANNELS and eigen_convolutions_in_effect()
+    xla_kernel_grad = (kh > 1 or kw > 1) and min(cin, cout) > NARROW_CHANNELS and _kernel_gradient.get() == "xla"
     if xla_kernel_grad:
         # XLA transposes x and g to channels-major for this gradient; as stored buffers each is
         # one plain transpose, where XLA would fuse their producers (BatchNorm, ReLU, residual
