@@ -94,10 +94,9 @@ _REALISM_ARMS = [
     Arm("1-2 objects under 6 cm", "hrgnet_tiny", config={"synthetic_objects": 2, "synthetic_max_height_mm": 60.0}),
 ]
 
-# The paper's arms on real RGB (the Cornell crops), sized for 2 CPU cores. At 112 px, batch 16,
-# one train step takes here (2-core EPYC, float32): FCN/FCN+residual ~1.1 s (their 9x9 convs
-# run at full resolution), GR-ConvNet ~1.0 s, U-Net 0.39 s, GG-CNN 0.20 s, HRG-Net W18-small
-# 0.34 s; at the default widths FCN and GR-ConvNet take 5 s and U-Net (31 M parameters) 8.7 s.
+# The paper's arms on real RGB (the Cornell crops), sized for 2 CPU cores: at their default
+# widths FCN, GR-ConvNet and U-Net (31 M parameters) take 15-25x HRG-Net W18-small's train step
+# (the step times per arm: docs/RESULTS.md, the ablation on real RGB).
 _REAL_ARMS = [
     Arm("FCN", "fcn", {"channels": [8, 16, 32]}),
     Arm("FCN+residual", "fcn_res", {"channels": [8, 16, 32]}),
@@ -140,10 +139,10 @@ PRESETS: dict[str, GridSpec] = {
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", **SIM2REAL_DATA, level_depth=True,
         eval_every=10)),
     # The paper's ablation on real images: 7 arms x 3 seeds on the fixed split of the Cornell
-    # crops (give --data-dir); 1 h 50 min on the 2-core EPYC.
+    # crops (give --data-dir); its wall time: docs/RESULTS.md.
     "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),
-    # The learning curve: 8 arms x 2 seeds and the pretraining run; 52 min on the EPYC
-    # with --reuse of the ablation (its HRG-Net runs are the 'scratch, all real' arm).
+    # The learning curve: 8 arms x 2 seeds and the pretraining run, with --reuse of the
+    # ablation (its HRG-Net runs are the 'scratch, all real' arm).
     "cornell_rgb_curve": GridSpec(_CURVE_ARMS, ["rgb"], [0, 1], dict(_CORNELL_RGB), pretrain=_BUILTIN_RGB),
     # The paper's comparison: 10 epochs at 224 (§III-E, Fig. 4d), for a machine with a GPU.
     "paper10": GridSpec(_PAPER_ARMS, ["rgbd"], [0, 1, 2], dict(image_size=224, batch_size=32, epochs=10)),

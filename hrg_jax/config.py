@@ -42,7 +42,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "weight_decay": 1e-4,
         "synthetic_num": 2400,
         "synthetic_size": 96,
-        "synthetic_rgb": "raycast",  # GL rendering costs ~1 s an image on a CPU
+        "synthetic_rgb": "raycast",  # GL rendering is slow on a CPU
         **SIM2REAL_DATA,
         "level_depth": True,
         "eval_every": 4,

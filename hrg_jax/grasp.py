@@ -121,7 +121,7 @@ def draw_targets(
 
     All rectangles at once: each pixel takes the values of the last rectangle that covers it,
     tested over every rectangle's bounding box padded to the largest (a per-rectangle loop
-    cost ~8 ms an image of ~80 labels, most of the data loader's time).
+    was most of the data loader's time).
     """
     height, width = shape
     maps = {k: np.zeros((height, width), np.float32) for k in ("pos", "cos", "sin", "width")}
@@ -205,7 +205,7 @@ def decode_with_scores(
     height, wid = q.shape
     q_safe = jnp.where(jnp.isfinite(q), q, -jnp.inf)
     # The (2d+1)^2 window's max as a row max then a column max: the same values, and
-    # 2(2d+1) comparisons a pixel instead of (2d+1)^2 (d = 20 at 224 px: 32 ms -> ~1 ms on CPU).
+    # 2(2d+1) comparisons a pixel instead of (2d+1)^2 (docs/PERFORMANCE.md, "The decoder").
     window = 2 * min_distance + 1
     local_max = jax.lax.reduce_window(q_safe, -jnp.inf, jax.lax.max, (1, window), (1, 1), "SAME")
     local_max = jax.lax.reduce_window(local_max, -jnp.inf, jax.lax.max, (window, 1), (1, 1), "SAME")

@@ -31,11 +31,10 @@ ONEDNN_FLAGS = ("--xla_cpu_use_onednn=true", "--xla_cpu_experimental_onednn_fusi
 
 log = logging.getLogger("hrg_jax")
 
-# XLA:CPU hands its convolutions to YNNPACK by default. On a CPU without AVX-512 (the EPYC,
-# AVX2) XLA's Eigen convolutions ran faster in alternating runs: HRG-Net W48's forward 300 ->
-# 264 ms, a W18-small train step 5-10% and hrgnet_tiny's 4-8% faster, GG-CNN 6-12% slower
-# (docs/PERFORMANCE.md, item 11). On the AVX-512 Xeon W18-small's forward moved within noise,
-# so XLA's default stays there (`machine.eigen_convolutions_faster`).
+# XLA:CPU hands its convolutions to YNNPACK by default. On a CPU without AVX-512 (AVX2 only)
+# XLA's Eigen convolutions ran HRG-Net faster in alternating runs (GG-CNN a little slower); with
+# AVX-512 they moved within noise, so XLA's default stays there (docs/PERFORMANCE.md, item 11;
+# `machine.eigen_convolutions_faster`).
 EIGEN_CONVOLUTIONS = "--xla_cpu_experimental_ynn_fusion_type=-LIBRARY_FUSION_TYPE_INDIVIDUAL_CONVOLUTION"
 def eigen_convolutions_in_effect() -> bool:
     """Whether this process's XLA_FLAGS take XLA:CPU's convolutions away from YNNPACK (to Eigen)."""
@@ -173,8 +172,8 @@ def jax_platform() -> str:
 def choose_precision(precision: str) -> tuple[str, str, bool]:
     """(float32 | bfloat16, the reason, whether it will run slower than float32) for a requested
     precision, without logging. ``auto``: on a CPU, bfloat16 where it has a fast bfloat16 path
-    (AMX or AVX512-BF16, not capped by XLA_FLAGS or ONEDNN_MAX_CPU_ISA), else float32 (on the
-    AVX2-only EPYC bfloat16 made HRG-Net W48's forward 1.7x slower, docs/PERFORMANCE.md); on
+    (AMX or AVX512-BF16, not capped by XLA_FLAGS or ONEDNN_MAX_CPU_ISA), else float32 (on an
+    AVX2-only CPU bfloat16 runs slower, docs/PERFORMANCE.md "The bfloat16 path"); on
     another platform (a GPU) float32, whose figures are the ones measured: the host CPU's flags
     say nothing there."""
     if precision not in PRECISION_CHOICES:

@@ -200,8 +200,8 @@ def compile_rollout(cfg: E.SimConfig, template: mujoco.MjModel, qadr: np.ndarray
                     cache_dir: Path | None = None) -> tuple[Callable[..., dict[str, jax.Array]], dict[str, Any]]:
     """make_rollout, traced and compiled for `args` = (batched_model, params, q_start, net_args).
 
-    Tracing the vmapped MJX episode takes 15-25 s on a 2-core CPU even when the persistent
-    compilation cache holds the compiled program. With cache_dir, the traced program is stored
+    Tracing the vmapped MJX episode takes tens of seconds even when the persistent
+    compilation cache holds the compiled program (docs/SIM_TASKS.md). With cache_dir, the traced program is stored
     as a jax.export artefact keyed by program_key, so a later run with the same key skips the
     trace: it deserialises the StableHLO and compiles it (a persistent-cache hit). Returns
     (fn(*args) -> outcome dict, timings {"trace_s", "compile_s", "export_cache"}).

@@ -21,8 +21,8 @@ Dtype = Any
 Padding = tuple[tuple[int, int], tuple[int, int]]
 
 # A 16-bit convolution with fewer input or output channels than this runs as a float32 XLA
-# convolution instead of a oneDNN dot: narrow dots leave the matrix unit mostly idle (GG-CNN,
-# 8-32 channels: 35 ms per 300 px image as dots, 14 ms so; HRG-Net W48's are all wider), and a
+# convolution instead of a oneDNN dot: narrow dots leave the matrix unit mostly idle (GG-CNN's
+# 8-32 channels ran 2-3x slower as dots, docs/PERFORMANCE.md; HRG-Net W48's are all wider), and a
 # 1-feature grasp head would be a matrix-vector product, which XLA's own dot lacks in bfloat16.
 MIN_DOT_FEATURES = 32
 
@@ -83,29 +83,28 @@ def conv2d(x: Array, kernel: Array, stride: int, padding: Padding, kernel_shape:
 
 
 # Convolutions with fewer multiply-adds per call keep XLA's own gradient: on test-sized
-# networks the written-out one is no faster (hrgnet_tiny at 96 px, batch 8: 156 vs 171 img/s)
-# and its slices double the train step's compile time (16 vs 9 s).
+# networks the written-out one is no faster and its slices double the train step's compile
+# time (docs/PERFORMANCE.md, item 5).
 MIN_PRODUCT_GRAD_MACS = 16_000_000
 
 # im2col's patches cost about this many times their bytes against the shifted output
 # gradient's: XLA copies each tap's slice, then concatenates the copies, where the shifted
-# gradient's padding fuses into its concatenation (W18-small train step, batch 8: 5-20% faster
-# in three alternating pairs of runs at 2.5 than at 1).
+# gradient's padding fuses into its concatenation (docs/PERFORMANCE.md, item 7).
 IM2COL_COST = 2.5
 
 # A conv on the network's input (depth, RGB, RGB-D) gets its output gradient stored before the
 # kernel gradient's product: XLA:CPU otherwise fuses the BatchNorm backward into that skinny
-# product ([k*k*cin, rows] x [rows, cout]), and at W18-small batch 32 it re-read the 100 MB
-# full-resolution maps so often that the product took 210 ms instead of 11.
+# product ([k*k*cin, rows] x [rows, cout]) and re-reads the full-resolution maps for it many
+# times over (docs/PERFORMANCE.md, item 9).
 NARROW_INPUT_CHANNELS = 4
 
 # With XLA's Eigen convolutions (hrg_jax.runtime.route_convolutions: CPUs without AVX-512) a
 # k x k conv (k > 1, any stride) whose input and output are both wider than this keeps XLA's
-# own kernel gradient: on the EPYC it ran 2-4x faster than the product for HRNet's 3x3 convs
-# (strided ones too) and for U-Net-sized ones (64-128 channels at 112-224 px), and about even
-# for GG-CNN's 288-channel transposed conv (docs/PERFORMANCE.md, item 10). 1x1 convs, the
-# input conv and GG-CNN's 4-channel heads keep the product (XLA's 2-4x slower there), and so
-# does everything under YNNPACK's convolutions, where XLA's ran 3-10x slower on large maps.
+# own kernel gradient, faster there than the product for HRNet's 3x3 convs (strided ones too)
+# and for U-Net-sized ones, about even for GG-CNN's transposed conv (docs/PERFORMANCE.md, item
+# 10). 1x1 convs, the input conv and GG-CNN's 4-channel heads keep the product (XLA's slower
+# there), and so does everything under YNNPACK's convolutions, where XLA's is several times
+# slower on large maps.
 NARROW_CHANNELS = 4
 
 # Which kernel gradient `xla_conv` writes for those wide k x k convs: "product" (the written-out

@@ -59,8 +59,8 @@ def _decompose(mesh, method: str, max_parts: int) -> list[np.ndarray]:
 
 
 def _cached_decompose(mesh, method: str, max_parts: int) -> list[np.ndarray]:
-    """_decompose, its pieces kept on disk beside JAX's compilation cache (CoACD takes ~20 s a
-    mesh here), keyed by the mesh's vertices and faces and the method; no cache without
+    """_decompose, its pieces kept on disk beside JAX's compilation cache (CoACD takes seconds
+    a mesh), keyed by the mesh's vertices and faces and the method; no cache without
     $JAX_COMPILATION_CACHE_DIR."""
     import hashlib
     import os
