@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from hrg_jax import models
-from hrg_jax.ablate_report import write_curve, write_outputs
+from hrg_jax.ablate_report import collapsed, write_curve, write_outputs
 from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import score_once
 from hrg_jax.runtime import configure_xla, use_compile_cache
@@ -206,10 +206,14 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
                                               "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size),
                                               out=workdir / f"real_{name}")["accuracy"]
         r = json.loads(results.read_text())
+        if "no_grasp_rate" not in r:  # scored before evaluate.py counted images without a grasp
+            results.unlink()
+            r = score_once(workdir, "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
         n_train = json.loads((workdir / "model.json").read_text()).get("train_samples")
         rows.append({"arm": arm.label, "model": cfg.model, "input": cfg.input, "seed": cfg.seed,
                      "layer_fusion": cfg.layer_fusion if cfg.model.startswith("hrgnet") else "",
                      "accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
+                     "no_grasp_rate": r.get("no_grasp_rate"), "collapsed": collapsed(r),
                      "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
                      "params": _params(cfg), "train_images": cfg.train_images, "n_train": n_train,
                      "pretrained": bool(cfg.init_from),

@@ -7,6 +7,17 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+# A run whose final model finds no grasp above the decoder's threshold on this share of the
+# held-out images has collapsed (its Q map stayed empty): reported as such, not averaged in.
+COLLAPSED_NO_GRASP = 0.9
+
+
+def collapsed(results: dict[str, Any]) -> bool | None:
+    """Whether an evaluation (evaluate.py's results.json) shows a collapsed run; None when it
+    predates the no-grasp count."""
+    rate = results.get("no_grasp_rate")
+    return None if rate is None else bool(rate >= COLLAPSED_NO_GRASP)
+
 
 def write_curve(rows: list[dict[str, Any]], pretrained: dict[str, Any], base: dict[str, Any],
                 pretrain: dict[str, Any], out: Path) -> None:
@@ -69,12 +80,14 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         groups.setdefault((r["arm"], r["input"]), []).append(r)
     out = []
     for (arm, mode), rs in groups.items():
-        acc = [r["accuracy"] for r in rs]
-        row = {"arm": arm, "input": mode, "n": len(rs), "mean": statistics.fmean(acc),
+        fell = [r["seed"] for r in rs if r.get("collapsed")]
+        kept = [r for r in rs if not r.get("collapsed")]
+        acc = [r["accuracy"] for r in kept] or [float("nan")]
+        row = {"arm": arm, "input": mode, "n": len(kept), "mean": statistics.fmean(acc),
                "std": statistics.stdev(acc) if len(acc) > 1 else 0.0, "min": min(acc), "max": max(acc),
-               "params": rs[0]["params"], "n_images": rs[0]["n_images"]}
+               "params": rs[0]["params"], "n_images": rs[0]["n_images"], "collapsed": fell}
         for key in (k for k in rs[0] if k.startswith("real_")):
-            vals = [r[key] for r in rs]
+            vals = [r[key] for r in kept] or [float("nan")]
             row[key] = (statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0)
         out.append(row)
     return out
@@ -90,17 +103,23 @@ def write_outputs(rows: list[dict[str, Any]], base: dict[str, Any], real_sets: d
     summary = summarise(rows)
     budget = ", ".join(f"{k}={v}" for k, v in sorted(base.items()))
     real = [k for k in summary[0] if k.startswith("real_")]
-    lines = ["| arm | input | params | accuracy (mean ± std) | min | max | seeds |"
+    lines = ["| arm | input | params | accuracy (mean ± std) | min | max | seeds | collapsed (seeds) |"
              + "".join(f" {k[5:]} (real, mean ± std) |" for k in real),
-             "|---|---|---:|---|---:|---:|---:|" + "---|" * len(real)]
+             "|---|---|---:|---|---:|---:|---:|---|" + "---|" * len(real)]
     for s in summary:
+        fell = ", ".join(map(str, s["collapsed"])) or "–"
         lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | {100 * s['mean']:.1f} ± {100 * s['std']:.1f} % "
-                     f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} |"
+                     f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} | {fell} |"
                      + "".join(f" {100 * s[k][0]:.1f} ± {100 * s[k][1]:.1f} % |" for k in real))
+    fallen = [f"{r['arm']} ({r['input']}) seed {r['seed']}" for r in rows if r.get("collapsed")]
+    unknown = sum(r.get("collapsed") is None for r in rows)
     text = ("# Ablation results\n\n" + "\n".join(lines) + "\n\n"
             f"Top-1 accuracy of the final model (no best-epoch selection) on the same unaugmented held-out "
             f"split of {summary[0]['n_images']} images, exact rectangle metric. Budget shared by every run: "
-            f"{budget}."
+            f"{budget}. "
+            + (f"**Collapsed** (no grasp above the threshold on at least {100 * COLLAPSED_NO_GRASP:.0f}% of the "
+               f"held-out images; left out of the means): {', '.join(fallen)}." if fallen else "No run collapsed.")
+            + (f" {unknown} run(s) scored before the no-grasp count: not checked." if unknown else "")
             + (f" Real columns: the same final models on {', '.join(f'{k}={v[1]}' for k, v in real_sets.items())} "
                "(split all, the model's recorded pixel scale matched, exact metric)." if real else "") + "\n")
     (out / "results.md").write_text(text)

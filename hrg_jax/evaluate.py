@@ -65,7 +65,7 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
     predict = make_predict(module, top_n, width_scale)
     placement = Placement.create(1)
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
-    top1, topn, n = 0, 0, 0
+    top1, topn, n, empty = 0, 0, 0, 0
     examples: list[dict[str, np.ndarray]] = []
     misses: list[dict[str, Any]] = []
     rows: list[dict[str, Any]] = []
@@ -75,6 +75,7 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
         c1, cn = np.asarray(c1)[:count], np.asarray(cn)[:count]
         top1 += int(c1.sum())
         topn += int(cn.sum())
+        empty += int((~np.asarray(dec.valid[:count, 0])).sum())  # no grasp above the threshold
         n += count
         def example(i: int) -> dict[str, Any]:
             return {"image": np.asarray(batch["image"][i]), "grasps": np.asarray(batch["grasps"][i]),
@@ -90,8 +91,8 @@ def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size
             rows += failure_rows(np.asarray(dec.rects[:count, 0]), np.asarray(dec.valid[:count, 0]),
                                  np.asarray(batch["grasps"][:count]), np.asarray(batch["grasps_valid"][:count]),
                                  c1, np.asarray(out["pos"][:count]).max(axis=(1, 2)), first=n - count)
-    return {"accuracy": top1 / n, "accuracy_topn": topn / n, "n_images": n, "examples": examples,
-            "failures": rows, "misses": misses}
+    return {"accuracy": top1 / n, "accuracy_topn": topn / n, "n_images": n, "no_grasp_rate": empty / n,
+            "examples": examples, "failures": rows, "misses": misses}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -114,7 +115,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     n_bad = len(bad)
     results = {
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
-        "n_images": res["n_images"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
+        "n_images": res["n_images"], "no_grasp_rate": res["no_grasp_rate"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
         "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
         "precision": precision, "precision_reason": precision_reason,
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,

@@ -183,3 +183,26 @@ def test_learning_curve_pretrains_once_and_fine_tunes(tmp_path: Path, monkeypatc
     trained.clear()
     ablate.run_grid(spec, tmp_path / "curve", quiet=True)
     assert trained == []
+
+
+def test_a_collapsed_run_is_reported_not_averaged(tmp_path: Path) -> None:
+    """A run whose final model finds no grasp on (nearly) every held-out image is marked collapsed
+    in results.md, named in its summary, and left out of its arm's mean."""
+    from hrg_jax.ablate_report import collapsed, summarise, write_outputs
+
+    assert collapsed({"no_grasp_rate": 0.95}) and not collapsed({"no_grasp_rate": 0.1})
+    assert collapsed({}) is None
+    base = {"arm": "FCN", "input": "rgb", "params": 1000, "n_images": 128, "workdir": str(tmp_path / "none")}
+    rows = [{**base, "seed": 0, "accuracy": 0.6, "collapsed": False},
+            {**base, "seed": 1, "accuracy": 0.7, "collapsed": False},
+            {**base, "seed": 2, "accuracy": 0.0, "collapsed": True},
+            {**base, "arm": "U-Net", "seed": 0, "accuracy": 0.5, "collapsed": False}]
+    s = {r["arm"]: r for r in summarise(rows)}
+    assert s["FCN"]["n"] == 2 and abs(s["FCN"]["mean"] - 0.65) < 1e-12 and s["FCN"]["collapsed"] == [2]
+    assert s["U-Net"]["collapsed"] == []
+    write_outputs(rows, {"epochs": 6}, {}, tmp_path)
+    text = (tmp_path / "results.md").read_text()
+    assert "| FCN | rgb | 1,000 | 65.0 ± 7.1 % | 60.0 | 70.0 | 2 | 2 |" in text
+    assert "**Collapsed**" in text and "FCN (rgb) seed 2" in text
+    write_outputs(rows[:2], {"epochs": 6}, {}, tmp_path)
+    assert "No run collapsed." in (tmp_path / "results.md").read_text()
