@@ -280,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--inputs", nargs="+", choices=("d", "rgb", "rgbd"), default=None)
     ap.add_argument("--seeds", nargs="+", type=int, default=None)
     for name, kind in (("epochs", int), ("image_size", int), ("batch_size", int), ("lr", float),
-                       ("max_steps", int), ("synthetic_num", int), ("dataset", str), ("data_dir", str)):
+                       ("lr_warmup", float), ("max_steps", int), ("synthetic_num", int), ("dataset", str), ("data_dir", str)):
         ap.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
     ap.add_argument("--real", action="append", default=[], metavar="NAME=DIR",
                     help="also evaluate every run on a real dataset folder (NAME cornell or jacquard), "
@@ -314,7 +314,8 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
         spec.inputs = args.inputs
     if args.seeds:
         spec.seeds = args.seeds
-    for name in ("epochs", "image_size", "batch_size", "lr", "max_steps", "synthetic_num", "dataset", "data_dir"):
+    for name in ("epochs", "image_size", "batch_size", "lr", "lr_warmup", "max_steps", "synthetic_num", "dataset",
+                 "data_dir"):
         if getattr(args, name) is not None:
             spec.base[name] = getattr(args, name)
             if spec.pretrain is not None and name not in ("dataset", "data_dir"):

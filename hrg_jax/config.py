@@ -128,6 +128,7 @@ class TrainConfig:
     lr: float = 1e-4
     weight_decay: float = 5e-2
     lr_schedule: str = "constant"  # constant (the paper) | cosine (decay to 0 over the run, for short runs)
+    lr_warmup: float = 0.0  # share of the run's steps over which the lr rises linearly from 0 first
     loss: str = "mse"  # the paper's loss (§II-B); "smooth_l1" is the authors' code's
     # Width map = gripper opening in pixels / width_scale (docs/FACTS.md §1: 150 at 224 px); a
     # smaller scale at a smaller input keeps the map's values, and so its loss, at the paper's size.
@@ -223,6 +224,8 @@ class TrainConfig:
         for name in ("image_size", "batch_size", "epochs", "eval_every", "keep", "width_scale"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.lr_warmup < 1:
+            raise ValueError(f"--lr-warmup must be in [0, 1) (a share of the run's steps), got {self.lr_warmup}")
         if not 0 < self.synthetic_height_min < self.synthetic_height_max:
             raise ValueError("--synthetic-height-min/max: need 0 < min < max (metres above the table)")
         if self.dataset == "synthetic":

@@ -62,10 +62,21 @@ class TrainState:
 def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.GradientTransformation:
     """AdamW with the paper's lr and weight decay (§III, Implementation Details); optionally
     a cosine decay over the whole run (the schedule is a function of the step in the state)."""
+    return optax.adamw(learning_rate(cfg, steps_per_epoch), weight_decay=cfg.weight_decay)
+
+
+def learning_rate(cfg: TrainConfig, steps_per_epoch: int = 1) -> float | optax.Schedule:
+    """The run's lr: constant (the paper) or a cosine decay to 0 over the run, after a linear
+    rise from 0 over the first --lr-warmup share of its steps."""
     lr: float | optax.Schedule = cfg.lr
+    total = max(cfg.epochs * steps_per_epoch, 1)
+    warm = round(cfg.lr_warmup * total)  # --lr-warmup: a linear rise from 0 first
     if cfg.lr_schedule == "cosine":
-        lr = optax.cosine_decay_schedule(cfg.lr, max(cfg.epochs * steps_per_epoch, 1))
-    return optax.adamw(lr, weight_decay=cfg.weight_decay)
+        lr = (optax.warmup_cosine_decay_schedule(0.0, cfg.lr, warm, total) if warm
+              else optax.cosine_decay_schedule(cfg.lr, total))
+    elif warm:
+        lr = optax.join_schedules([optax.linear_schedule(0.0, cfg.lr, warm), optax.constant_schedule(cfg.lr)], [warm])
+    return lr
 
 
 def init_state(module: Any, tx: optax.GradientTransformation, key: jax.Array, input_channels: int,

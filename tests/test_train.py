@@ -1,6 +1,7 @@
 """Training core: end-to-end step, bit-exact reproducibility and resume, checkpoints, NaN stop."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -300,3 +301,23 @@ def test_width_loss_grasp_regresses_the_opening_only_where_q_is_positive() -> No
     assert np.all(np.asarray(g)[pos == 0] == 0) and np.all(np.asarray(g)[pos > 0] != 0)
     with pytest.raises(ValueError, match="width-loss"):
         TrainConfig(width_loss="q").validate()
+
+
+def test_lr_warmup_rises_linearly_then_follows_the_schedule() -> None:
+    """--lr-warmup W: the lr rises from 0 over the first W of the run's steps, then the schedule
+    (cosine: the same decay to 0 at the end; constant: the lr). Without it, the schedules as before."""
+    import optax
+
+    from hrg_jax.train import learning_rate
+
+    cfg = TrainConfig(lr=2e-3, lr_schedule="cosine", epochs=10, lr_warmup=0.1)
+    lr = learning_rate(cfg, steps_per_epoch=10)  # 100 steps, 10 of them warming up
+    assert float(lr(0)) == 0.0 and abs(float(lr(5)) - 1e-3) < 1e-9 and abs(float(lr(10)) - 2e-3) < 1e-9
+    assert float(lr(100)) < 1e-9 and float(lr(30)) > float(lr(60)) > 0
+    const = learning_rate(dataclasses.replace(cfg, lr_schedule="constant"), 10)
+    assert float(const(5)) == float(lr(5)) and abs(float(const(50)) - 2e-3) < 1e-9
+    plain = learning_rate(dataclasses.replace(cfg, lr_warmup=0.0), 10)
+    assert float(plain(7)) == float(optax.cosine_decay_schedule(2e-3, 100)(7))
+    assert learning_rate(dataclasses.replace(cfg, lr_schedule="constant", lr_warmup=0.0), 10) == 2e-3
+    with pytest.raises(ValueError, match="lr-warmup"):
+        dataclasses.replace(cfg, lr_warmup=1.0).validate()
