@@ -78,6 +78,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "width_scale": 75.0,  # the paper's 150 at 224 px, scaled with the input
         # the opening regressed where Q is positive: chosen on the 5 cv folds (docs/RESULTS.md)
         "width_loss": "grasp",
+        # the start: the shipped network trained on built-in RGB scenes alone (--preset
+        # builtin_rgb); chosen on the 5 cv folds (docs/RESULTS.md)
+        "init_from": "builtin-rgb",
         "batch_size": 16,
         "epochs": 60,
         "lr": 2e-3,
