@@ -371,7 +371,8 @@ def pretrained_variables(cfg: TrainConfig, tree: Mapping[str, Any]) -> dict[str,
     freshly initialised ``tree``: same model name and every array's path and shape."""
     spec, _, variables = models.load_variables(cfg.init_from)
     if spec["model"] != cfg.model:
-        raise ValueError(f"--init-from {cfg.init_from}: it holds a {spec['model']} model, this run trains {cfg.model}")
+        raise ValueError(f"--init-from {cfg.init_from}: it holds a {spec['model']} model, this run trains {cfg.model} "
+                         "(--init-from '' trains from scratch)")
     out = {}
     for part in ("params", "batch_stats"):
         want, have = _flat_shapes(tree[part]), _flat_shapes(variables.get(part, {}))

@@ -46,8 +46,8 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
     # blocks 20..27 (ids 200-279, block 24 is the fixed held-out one): each cv fold has crops
     data = _crops(tmp_path / "crops", [200, 205, 210, 215, 220, 230, 235, 240, 245, 250, 260, 270])
     argv = ["--out", str(tmp_path / "out"), "--folds", "0", "1", "--quiet", "--preset", "cornell_rgb",
-            "--data-dir", str(data), "--model", "hrgnet_tiny", "--image-size", "32", "--batch-size", "2",
-            "--epochs", "1", "--num-workers", "0"]
+            "--data-dir", str(data), "--model", "hrgnet_tiny", "--init-from", "", "--image-size", "32",
+            "--batch-size", "2", "--epochs", "1", "--num-workers", "0"]
     summary = cv.main(argv)
     assert [r["fold"] for r in summary["folds"]] == [0, 1] and summary["n_folds"] == 2
     n_val = sum(r["n_images"] for r in summary["folds"])

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from conftest import REPO_ROOT, shared_path
 
+from hrg_jax import shipped
 from hrg_jax.config import parse_args
 from hrg_jax.data import DatasetError, build_dataset
 from hrg_jax.data.augment import sample_affine, warp_image, warp_rects
@@ -192,6 +193,7 @@ def test_inspect_round_trip_on_real_crops(tmp_path: Path) -> None:
 def test_preset_and_tiny_train_evaluate_cli(tmp_path: Path) -> None:
     cfg = parse_args(["--preset", "cornell_rgb", "--data-dir", "D"])
     assert (cfg.dataset, cfg.input, cfg.augment, cfg.model) == ("cornell_crops", "rgb", "affine", "hrgnet_w18_small")
+    assert cfg.init_from == "builtin-rgb" and "builtin-rgb" in shipped.names()  # the shipped start
     with pytest.raises(ValueError, match="RGB images only"):
         parse_args(["--preset", "cornell_rgb", "--data-dir", "D", "--input", "d"])
     data = _crops(tmp_path / "crops", [200, 201, 202, 203, 240, 241, 242, 243])
@@ -199,8 +201,8 @@ def test_preset_and_tiny_train_evaluate_cli(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
     env.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO_ROOT / ".cache" / "jax"))
     subprocess.run([sys.executable, "train.py", "--preset", "cornell_rgb", "--data-dir", str(data), "--workdir",
-                    str(work), "--model", "hrgnet_tiny", "--image-size", "32", "--batch-size", "2", "--epochs", "1",
-                    "--num-workers", "0"], check=True, cwd=REPO_ROOT, capture_output=True, env=env)
+                    str(work), "--model", "hrgnet_tiny", "--init-from", "", "--image-size", "32", "--batch-size", "2",
+                    "--epochs", "1", "--num-workers", "0"], check=True, cwd=REPO_ROOT, capture_output=True, env=env)
     spec = json.loads((work / "model.json").read_text())
     assert spec["width_scale"] == 75.0  # the preset's, recorded for decoding
     pre = spec["preprocess"]

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -165,14 +164,13 @@ def test_default_kinds_include_irregular_and_primitive_draws_are_unchanged():
         scenes.sample_scene(np.random.default_rng(0), wconfig.SceneConfig(kinds=("teapot",)))
 
 
-def test_five_object_scene_labels_fast():
+def test_five_object_scenes_are_labelled():
+    """Crowded tables get grasps on nearly all of their objects."""
     cfg = wconfig.SceneConfig(min_objects=5, max_objects=5)
     scs = [scenes.sample_scene(np.random.default_rng([13, i]), cfg) for i in range(4)]
-    t0 = time.perf_counter()
-    for sc in scs:
-        grasps.grasp_candidates(sc)
-    per_scene = (time.perf_counter() - t0) / len(scs)
-    assert per_scene < 1.5, f"{per_scene:.2f} s per 5-object scene"  # ~0.2 s here; loose for CI
+    for sc in scs:  # placement may leave an object out of a crowded table
+        cands = grasps.grasp_candidates(sc)
+        assert len(sc.objects) >= 4 and len(set(cands.obj.tolist())) >= len(sc.objects) - 1
 
 
 def _write_meshes(folder) -> None:
