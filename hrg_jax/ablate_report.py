@@ -108,6 +108,10 @@ def write_outputs(rows: list[dict[str, Any]], base: dict[str, Any], real_sets: d
              "|---|---|---:|---|---:|---:|---:|---|" + "---|" * len(real)]
     for s in summary:
         fell = ", ".join(map(str, s["collapsed"])) or "–"
+        if not s["n"]:  # every seed collapsed: nothing to average
+            lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | – (every seed collapsed) | – | – | 0 | {fell} |"
+                         + " – |" * len(real))
+            continue
         lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | {100 * s['mean']:.1f} ± {100 * s['std']:.1f} % "
                      f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} | {fell} |"
                      + "".join(f" {100 * s[k][0]:.1f} ± {100 * s[k][1]:.1f} % |" for k in real))

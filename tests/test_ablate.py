@@ -206,3 +206,5 @@ def test_a_collapsed_run_is_reported_not_averaged(tmp_path: Path) -> None:
     assert "**Collapsed**" in text and "FCN (rgb) seed 2" in text
     write_outputs(rows[:2], {"epochs": 6}, {}, tmp_path)
     assert "No run collapsed." in (tmp_path / "results.md").read_text()
+    write_outputs(rows[2:3], {"epochs": 6}, {}, tmp_path)
+    assert "| FCN | rgb | 1,000 | – (every seed collapsed) | – | – | 0 | 2 |" in (tmp_path / "results.md").read_text()
