@@ -191,13 +191,14 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
             workdir = same
             cfg = dataclasses.replace(cfg, workdir=str(same))
         results = workdir / "results.json"
+        val_flags = ("--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
         if not results.is_file():
             if not quiet:
                 print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}", flush=True)
             res = train(cfg, quiet=quiet)
             if res.interrupted:
                 raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
-            score_once(workdir, "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
+            score_once(workdir, *val_flags)
         elif not quiet:
             print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}: done, skipped")
         real = {}
@@ -208,12 +209,12 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
         r = json.loads(results.read_text())
         if "no_grasp_rate" not in r:  # scored before evaluate.py counted images without a grasp
             results.unlink()
-            r = score_once(workdir, "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
+            r = score_once(workdir, *val_flags)
         n_train = json.loads((workdir / "model.json").read_text()).get("train_samples")
         rows.append({"arm": arm.label, "model": cfg.model, "input": cfg.input, "seed": cfg.seed,
                      "layer_fusion": cfg.layer_fusion if cfg.model.startswith("hrgnet") else "",
                      "accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
-                     "no_grasp_rate": r.get("no_grasp_rate"), "collapsed": collapsed(r),
+                     "no_grasp_rate": r["no_grasp_rate"], "collapsed": collapsed(r),
                      "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
                      "params": _params(cfg), "train_images": cfg.train_images, "n_train": n_train,
                      "pretrained": bool(cfg.init_from),

@@ -12,11 +12,9 @@ from typing import Any
 COLLAPSED_NO_GRASP = 0.9
 
 
-def collapsed(results: dict[str, Any]) -> bool | None:
-    """Whether an evaluation (evaluate.py's results.json) shows a collapsed run; None when it
-    predates the no-grasp count."""
-    rate = results.get("no_grasp_rate")
-    return None if rate is None else bool(rate >= COLLAPSED_NO_GRASP)
+def collapsed(results: dict[str, Any]) -> bool:
+    """Whether an evaluation (evaluate.py's results.json) shows a collapsed run."""
+    return bool(results["no_grasp_rate"] >= COLLAPSED_NO_GRASP)
 
 
 def write_curve(rows: list[dict[str, Any]], pretrained: dict[str, Any], base: dict[str, Any],
@@ -116,14 +114,12 @@ def write_outputs(rows: list[dict[str, Any]], base: dict[str, Any], real_sets: d
                      f"| {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} | {fell} |"
                      + "".join(f" {100 * s[k][0]:.1f} ± {100 * s[k][1]:.1f} % |" for k in real))
     fallen = [f"{r['arm']} ({r['input']}) seed {r['seed']}" for r in rows if r.get("collapsed")]
-    unknown = sum(r.get("collapsed") is None for r in rows)
     text = ("# Ablation results\n\n" + "\n".join(lines) + "\n\n"
             f"Top-1 accuracy of the final model (no best-epoch selection) on the same unaugmented held-out "
             f"split of {summary[0]['n_images']} images, exact rectangle metric. Budget shared by every run: "
             f"{budget}. "
             + (f"**Collapsed** (no grasp above the threshold on at least {100 * COLLAPSED_NO_GRASP:.0f}% of the "
                f"held-out images; left out of the means): {', '.join(fallen)}." if fallen else "No run collapsed.")
-            + (f" {unknown} run(s) scored before the no-grasp count: not checked." if unknown else "")
             + (f" Real columns: the same final models on {', '.join(f'{k}={v[1]}' for k, v in real_sets.items())} "
                "(split all, the model's recorded pixel scale matched, exact metric)." if real else "") + "\n")
     (out / "results.md").write_text(text)

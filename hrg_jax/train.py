@@ -38,9 +38,9 @@ from hrg_jax.data.preprocess import preprocess_spec
 from hrg_jax.loading import write_preprocess
 from hrg_jax.eval_pass import TRAIN_KEYS, evaluate_loader, make_eval_step
 from hrg_jax.losses import MAPS, maps_loss
+from hrg_jax.models.conv_ops import kernel_gradients
 from hrg_jax.pipeline import make_loaders, training_pixel_scale, write_bad_log
 from hrg_jax.placement import Placement, any_process
-from hrg_jax.models.conv_ops import kernel_gradients
 from hrg_jax.runtime import configure_xla, kernel_gradient_form, use_compile_cache
 
 log = logging.getLogger("hrg_jax.train")

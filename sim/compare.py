@@ -34,7 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--kinds", default="box", help="object kinds per slot, as sim.sweep --kinds")
     ap.add_argument("--num-envs", type=int, default=400)
     ap.add_argument("--resolution", type=int, default=96)
-    ap.add_argument("--physics", choices=("mjx", "native"), default="mjx")
+    ap.add_argument("--physics", choices=sweep.PHYSICS, default="mjx")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--chunk", type=int, default=64, help="MJX envs per compiled batch (as sim.sweep --chunk)")
     ap.add_argument("--devices", type=int, default=2,

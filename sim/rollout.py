@@ -14,6 +14,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mujoco import mjx
 
+from hrg_jax.digest import source_digest
 from sim import controller as C
 from sim import env as E
 from sim import handling as H
@@ -169,15 +170,6 @@ def gather(out: dict[str, jax.Array]) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()}
 
 
-def _source_digest() -> str:
-    """Hash of every Python source of sim/ and hrg_jax/: any code change retires old programs."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for f in sorted([*root.glob("sim/**/*.py"), *root.glob("hrg_jax/**/*.py")]):
-        h.update(f.relative_to(root).as_posix().encode() + f.read_bytes())
-    return h.hexdigest()
-
-
 def program_key(cfg: E.SimConfig, template: mujoco.MjModel, perception: Perception, open_loop: bool,
                 leaves: list[Any]) -> str:
     """Digest of what the traced rollout depends on: config, the template model's structure and
@@ -189,7 +181,8 @@ def program_key(cfg: E.SimConfig, template: mujoco.MjModel, perception: Percepti
     mujoco.mj_saveModel(template, None, buf)
     h = hashlib.sha256(buf.tobytes())
     spec = [repr(cfg), perception.kind, perception.key, str(open_loop), jax.__version__, jaxlib.__version__,
-            mujoco.__version__, str(jax.local_devices()), str(jax.devices()), _source_digest()]
+            mujoco.__version__, str(jax.local_devices()), str(jax.devices()),
+            source_digest(("sim", "hrg_jax"), Path(__file__).resolve().parents[1])]
     spec += [f"{np.shape(x)}:{jnp.result_type(x)}:{getattr(x, 'sharding', None)}" for x in leaves]
     h.update("\n".join(spec).encode())
     return h.hexdigest()[:32]

@@ -26,6 +26,7 @@ from sim import tasks
 from sim.stats import wilson_interval
 
 MODES = ("closed", "open", "oracle", "oracle-open")
+PHYSICS = ("mjx", "native")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,8 +64,8 @@ class SweepConfig:
             raise ValueError(f"SweepConfig.mode {self.mode!r}: choose from {MODES}")
         if self.task not in tasks.names():
             raise ValueError(f"SweepConfig.task {self.task!r}: choose from {tasks.names()}")
-        if self.physics not in ("mjx", "native"):
-            raise ValueError(f"SweepConfig.physics {self.physics!r}: mjx or native")
+        if self.physics not in PHYSICS:
+            raise ValueError(f"SweepConfig.physics {self.physics!r}: choose from {PHYSICS}")
 
 
 def parse_args(argv: list[str] | None = None) -> SweepConfig:
@@ -103,7 +104,7 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--drift", type=float,
                     help="objects slide at V m/s in a random direction during the descent (a conveyor)")
     ap.add_argument("--viewpoint", choices=("follow", "entropy"))
-    ap.add_argument("--physics", choices=("mjx", "native"))
+    ap.add_argument("--physics", choices=PHYSICS)
     ap.add_argument("--resolution", type=int, help="square depth image (pixels)")
     ap.add_argument("--seed", type=int)
     ap.add_argument("--devices", type=int,

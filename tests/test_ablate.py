@@ -191,7 +191,6 @@ def test_a_collapsed_run_is_reported_not_averaged(tmp_path: Path) -> None:
     from hrg_jax.ablate_report import collapsed, summarise, write_outputs
 
     assert collapsed({"no_grasp_rate": 0.95}) and not collapsed({"no_grasp_rate": 0.1})
-    assert collapsed({}) is None
     base = {"arm": "FCN", "input": "rgb", "params": 1000, "n_images": 128, "workdir": str(tmp_path / "none")}
     rows = [{**base, "seed": 0, "accuracy": 0.6, "collapsed": False},
             {**base, "seed": 1, "accuracy": 0.7, "collapsed": False},

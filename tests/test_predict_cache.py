@@ -120,4 +120,6 @@ def test_key_follows_model_settings_and_code(depth_model: Path, tmp_path: Path) 
     spec["width_scale"] = 100.0
     (copy / "model.json").write_text(json.dumps(spec))
     assert programs.key(copy, "final", base) != k0
-    assert len(programs.code_files()) > 20 and all(f.suffix == ".py" for f in programs.code_files())
+    from hrg_jax import digest
+
+    assert len(digest.source_files()) > 20 and all(f.suffix == ".py" for f in digest.source_files())

@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     # that finds its program kept (hrg_jax.predict.programs) never imports flax or the models.
     from hrg_jax.grasp import THRESHOLD
     from hrg_jax.predict import programs
-    from hrg_jax.predict.exported import check_inputs, results
+    from hrg_jax.predict.exported import check_inputs, reads_depth, results
     from hrg_jax.runtime import enable_onednn, resolve_precision
 
     ap = build_parser()
@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     predicting = args.out is not None or args.figure is not None
     if (args.depth or args.rgb) is not None and not predicting and args.export is None:
         ap.error("give --out grasps.json and/or --figure (or --export DIR: the depth image gives its shape)")
-    if int(args.top_k) < 1:
+    if args.top_k < 1:
         ap.error(f"--top-k must be >= 1, got {args.top_k}")
     intr = parse_intrinsics(args.intrinsics)
     kw = {} if args.threshold is None else {"threshold": args.threshold}
@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if keep:
             program = programs.load(programs.store(chosen, entry, first_shape, int(args.top_k), info))
             log.info("program kept for the next calls: %s", entry)
-    if args.depth is None and args.rgb is not None and info["input"] in ("d", "rgbd"):
+    if args.depth is None and args.rgb is not None and reads_depth(info["input"]):
         ap.error(f"the model reads depth (input {info['input']!r}): give --depth")
     if info["frame_window"]:  # a frame of the camera the training crops were cut from
         log.info("a %dx%d frame of the training images' camera: its centred %d px window resized to %d px "

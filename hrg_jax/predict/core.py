@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from hrg_jax import grasp as hgrasp
 from hrg_jax.data import preprocess
 from hrg_jax.data.augment import resize_weights, unwindow_rects
+from hrg_jax.predict import exported
 
 MAPS = ("pos", "cos", "sin", "width")
 HOLE_WINDOW = 3  # a grasp centre on a depth hole takes the nearest surface within +-3 px
@@ -35,12 +36,12 @@ class Protocol:
     @property
     def needs_depth(self) -> bool:
         """Whether the network reads the depth channel."""
-        return self.input in ("d", "rgbd")
+        return exported.reads_depth(self.input)
 
     @property
     def needs_rgb(self) -> bool:
         """Whether the network reads RGB channels."""
-        return self.input in ("rgb", "rgbd")
+        return exported.reads_rgb(self.input)
 
     def window(self, shape: tuple[int, int]) -> tuple[int, int, int]:
         """The (top, left, size) source window of an image of this shape (training's crop_window)."""

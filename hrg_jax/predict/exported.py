@@ -98,11 +98,21 @@ def check_intrinsics(intrinsics: Any, batch: int) -> np.ndarray:
     return a.astype(np.float32)
 
 
+def reads_depth(input_mode: str) -> bool:
+    """Whether a model of input ``input_mode`` (d, rgb, rgbd) reads the depth channel."""
+    return input_mode in ("d", "rgbd")
+
+
+def reads_rgb(input_mode: str) -> bool:
+    """Whether a model of input ``input_mode`` (d, rgb, rgbd) reads RGB channels."""
+    return input_mode in ("rgb", "rgbd")
+
+
 def check_inputs(depth: Any, rgb: Any, intrinsics: Any, input_mode: str) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Checked batched (depth [B,H,W], rgb [B,H,W,3] or None, intrinsics [B,4]) for a model of
     input ``input_mode`` (d, rgb, rgbd): an RGB model gets a unit depth of the RGB's shape (unread,
     no camera frame); clear errors."""
-    needs_depth, needs_rgb = input_mode in ("d", "rgbd"), input_mode in ("rgb", "rgbd")
+    needs_depth, needs_rgb = reads_depth(input_mode), reads_rgb(input_mode)
     if depth is None:
         if needs_depth or intrinsics is not None:
             raise ValueError(f"depth is required (model input {input_mode!r}"

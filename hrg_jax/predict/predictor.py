@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import shutil
@@ -155,6 +156,32 @@ class GraspPredictor:
         batched = np.ndim(depth if depth is not None else np.asarray(rgb)[..., 0]) == 3
         return exported.results(out, batched, intrinsics is not None)
 
+    def exported_program(self, shape: tuple[int, int], *, top_k: int, batch: int | None = None,
+                         platforms: tuple[str, ...] | None = None, variables: Any = None) -> Any:
+        """This predictor's image-to-grasps for images of ``shape`` (H, W) as a ``jax.export``
+        program: inputs (depth [B,H,W], rgb [B,H,W,3] if read, intrinsics [B,4]), outputs
+        exported.OUTPUTS. ``variables`` None bakes the weights in as constants; a pytree of their
+        shapes (jax.ShapeDtypeStruct) makes them the program's first argument instead (XLA then
+        cannot fold them: the traced predictor's bits, hrg_jax.predict.programs)."""
+        from jax import export
+
+        h, w = shape
+        b = export.symbolic_shape("b")[0] if batch is None else int(batch)
+        needs_rgb = self.protocol.needs_rgb
+
+        def fn(v: Any, depth: jax.Array, *rest: jax.Array) -> tuple[jax.Array, ...]:
+            rgb, intr = (rest[0], rest[1]) if needs_rgb else (None, rest[0])
+            out = self._arrays_fn(v, depth, rgb, intr, top_k=top_k)
+            return tuple(out[k] for k in exported.OUTPUTS)
+
+        args = [jax.ShapeDtypeStruct((b, h, w), jnp.float32)]
+        if needs_rgb:
+            args.append(jax.ShapeDtypeStruct((b, h, w, 3), jnp.uint8))
+        args.append(jax.ShapeDtypeStruct((b, 4), jnp.float32))
+        if variables is None:
+            return export.export(jax.jit(functools.partial(fn, self.variables)), platforms=platforms)(*args)
+        return export.export(jax.jit(fn), platforms=platforms)(variables, *args)
+
     def export(self, directory: str | Path, shape: tuple[int, int], *, top_k: int = 5,
                batch: int | None = None, platforms: tuple[str, ...] | None = None) -> Path:
         """Serialise image-to-grasps (preprocessing, network with its weights, decoding) with jax.export.
@@ -162,25 +189,11 @@ class GraspPredictor:
         ``shape`` = (H, W) of the sensor images; ``batch`` None exports a symbolic batch size;
         ``platforms`` e.g. ("cpu", "cuda") (default: this machine's backend).
         """
-        from jax import export
-
         h, w = (int(v) for v in shape)
         if self.for_shape((h, w)) is not self:  # the frame window of this sensor shape
             return self.for_shape((h, w)).export(directory, (h, w), top_k=top_k, batch=batch, platforms=platforms)
-        b = export.symbolic_shape("b")[0] if batch is None else int(batch)
-        variables = self.variables
         needs_rgb = self.protocol.needs_rgb
-
-        def fn(depth: jax.Array, *rest: jax.Array) -> tuple[jax.Array, ...]:
-            rgb, intr = (rest[0], rest[1]) if needs_rgb else (None, rest[0])
-            out = self._arrays_fn(variables, depth, rgb, intr, top_k=top_k)
-            return tuple(out[k] for k in exported.OUTPUTS)
-
-        args = [jax.ShapeDtypeStruct((b, h, w), jnp.float32)]
-        if needs_rgb:
-            args.append(jax.ShapeDtypeStruct((b, h, w, 3), jnp.uint8))
-        args.append(jax.ShapeDtypeStruct((b, 4), jnp.float32))
-        exp = export.export(jax.jit(fn), platforms=platforms)(*args)
+        exp = self.exported_program((h, w), top_k=top_k, batch=batch, platforms=platforms)
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         (directory / "program.bin").write_bytes(exp.serialize())

@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 
 from hrg_jax import shipped
+from hrg_jax.digest import source_digest, update_files
 from hrg_jax.runtime import default_cache_dir
 
 FORMAT = "hrg-jax-program-cache/1"
-PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 
 def cache_root() -> Path | None:
@@ -37,15 +37,6 @@ def cache_root() -> Path | None:
         return None
     folder = os.environ.get("HRG_JAX_PROGRAM_CACHE")
     return Path(folder) if folder else default_cache_dir().parent / "programs"
-
-
-def _hash_files(h: Any, root: Path, files: list[Path]) -> None:
-    for f in sorted(files):
-        h.update(str(f.relative_to(root)).encode() + b"\0")
-        with open(f, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-        h.update(b"\0")
 
 
 def model_files(path: Path, checkpoint: str) -> list[Path]:
@@ -61,11 +52,6 @@ def model_files(path: Path, checkpoint: str) -> list[Path]:
     return files
 
 
-def code_files() -> list[Path]:
-    """The package's Python source (any change to it may change a program's bits)."""
-    return [f for f in PACKAGE_DIR.rglob("*.py") if "__pycache__" not in f.parts]
-
-
 def key(model: str | Path, checkpoint: str, settings: dict[str, Any]) -> str:
     """The entry's name: sha256 of the model's files, the package's source, ``settings``, the
     jax and jaxlib versions, the backend and the XLA flags."""
@@ -74,9 +60,8 @@ def key(model: str | Path, checkpoint: str, settings: dict[str, Any]) -> str:
 
     path = shipped.resolve(model).resolve()
     h = hashlib.sha256(FORMAT.encode())
-    _hash_files(h, path, model_files(path, checkpoint))
-    _hash_files(h, PACKAGE_DIR, code_files())
-    env = {"settings": settings, "checkpoint": checkpoint, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+    update_files(h, path, model_files(path, checkpoint))
+    env = {"source": source_digest(), "settings": settings, "checkpoint": checkpoint, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
            "backend": jax.default_backend(), "xla_flags": os.environ.get("XLA_FLAGS", "")}
     h.update(json.dumps(env, sort_keys=True, default=str).encode())
     return h.hexdigest()[:32]
@@ -117,27 +102,12 @@ def store(predictor: Any, directory: Path, shape: tuple[int, int], top_k: int, r
     program taking its weights as an argument, with the weights and ``report`` (the fields the
     command line prints about the model) beside it; written atomically."""
     import jax
-    import jax.numpy as jnp
-    from jax import export
-
-    from hrg_jax.predict import exported
 
     leaves = _flatten(predictor.variables)
-    variables = _unflatten([(p, jnp.asarray(v)) for p, v in leaves])
-    needs_rgb = predictor.protocol.needs_rgb
+    # the weights as the plain nested dicts CachedProgram rebuilds: the program's argument
+    shapes = _unflatten([(p, jax.ShapeDtypeStruct(np.shape(v), v.dtype)) for p, v in leaves])
+    program = predictor.exported_program(shape, top_k=top_k, batch=1, variables=shapes)
     h, w = shape
-
-    def fn(v: dict[str, Any], depth: jax.Array, *rest: jax.Array) -> tuple[jax.Array, ...]:
-        rgb, intr = (rest[0], rest[1]) if needs_rgb else (None, rest[0])
-        out = predictor._arrays_fn(v, depth, rgb, intr, top_k=top_k)
-        return tuple(out[k] for k in exported.OUTPUTS)
-
-    spec = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype)
-    args = [jax.tree_util.tree_map(spec, variables), jax.ShapeDtypeStruct((1, h, w), jnp.float32)]
-    if needs_rgb:
-        args.append(jax.ShapeDtypeStruct((1, h, w, 3), jnp.uint8))
-    args.append(jax.ShapeDtypeStruct((1, 4), jnp.float32))
-    program = export.export(jax.jit(fn))(*args)
     directory.parent.mkdir(parents=True, exist_ok=True)
     tmp = directory.with_name(f".{directory.name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -145,8 +115,8 @@ def store(predictor: Any, directory: Path, shape: tuple[int, int], top_k: int, r
     (tmp / "program.bin").write_bytes(program.serialize())
     arrays = {f"a{i}": np.ascontiguousarray(np.asarray(v)).view(np.uint8).reshape(-1) for i, (_, v) in enumerate(leaves)}
     np.savez(tmp / "variables.npz", **arrays)
-    meta = {"format": FORMAT, "shape": [h, w], "top_k": int(top_k), "needs_rgb": needs_rgb,
-            "needs_depth": predictor.protocol.needs_depth, "report": report,
+    meta = {"format": FORMAT, "shape": [h, w], "top_k": int(top_k), "needs_rgb": predictor.protocol.needs_rgb,
+            "report": report,
             "leaves": [{"path": list(p), "dtype": np.asarray(v).dtype.name, "shape": list(np.shape(v))}
                        for p, v in leaves]}
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
