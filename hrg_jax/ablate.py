@@ -1,22 +1,26 @@
-"""Ablation grids: arms x input modes x seeds, each a normal resumable training run (paper §III-E).
+"""Ablation grids: arms x input modes x seeds (x cv folds), each a normal resumable training run
+(paper §III-E).
 
     python -m hrg_jax.ablate --preset cpu --out runs/ablate_cpu
     python -m hrg_jax.ablate --preset paper10 --dataset jacquard --data-dir data/jacquard --out runs/p10
     python -m hrg_jax.ablate --models fcn unet hrgnet_tiny --seeds 0 1 2 --epochs 5 --out runs/mine
     python -m hrg_jax.ablate --preset realism --real cornell=DIR --real jacquard=DIR --out runs/realism
-    python -m hrg_jax.ablate --preset cornell_rgb_ablation --data-dir DIR --out runs/ablate_real
+    python -m hrg_jax.ablate --preset cornell_rgb_ablation --data-dir DIR --out runs/ablate_paper
+    python -m hrg_jax.ablate --preset cornell_rgb_ablation --data-dir DIR --arms FCN U-Net --seeds 3 --folds fixed --out runs/x
     python -m hrg_jax.ablate --preset cornell_rgb_curve --data-dir DIR --out runs/curve_real
 
 Every arm trains with the same data, seeds, budget and evaluation; each run lives in its own
 workdir under OUT/runs (so an interrupted grid resumes where it stopped and finished runs are
-skipped), is evaluated on the same unaugmented held-out split with the exact metric, and the
-grid writes results.csv, results.md (mean ± std over seeds) and two plots.
+skipped), is evaluated on the same unaugmented held-out split (or its cv fold) with the exact
+metric, and the grid writes results.csv, results.md (mean ± std over runs, parameters and
+multiply-adds, and the paper's claims as paired differences with bootstrap intervals) and two plots.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +29,7 @@ from hrg_jax import models
 from hrg_jax.ablate_report import collapsed, write_curve, write_outputs
 from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import score_once
-from hrg_jax.runtime import configure_xla, use_compile_cache
+from hrg_jax.runtime import configure_xla, eigen_convolutions_in_effect, use_compile_cache
 from hrg_jax.train import train
 
 
@@ -47,6 +51,10 @@ class GridSpec:
     inputs: list[str]
     seeds: list[int]
     base: dict[str, Any]  # TrainConfig fields shared by every run
+    # The Cornell crops' cv folds every (arm, seed) trains once on (--split cv --fold K: the
+    # other four folds train, fold K scores); empty: the base config's split (the fixed
+    # held-out blocks of the crops). A paired unit of the comparison is one (seed, fold).
+    folds: list[int] = field(default_factory=list)
     # Real datasets every run is also evaluated on: name -> (dataset kind, folder), e.g. the
     # real Cornell and Jacquard samples (``--real cornell=DIR``); split "all", defaults only.
     real: dict[str, tuple[str, str]] = field(default_factory=dict)
@@ -112,6 +120,10 @@ _REAL_ARMS = [
 _CORNELL_RGB = dict(
     dataset="cornell_crops", image_size=112, width_scale=75.0, batch_size=16, epochs=6, lr=2e-3,
     lr_schedule="cosine", weight_decay=1e-4, augment="affine", eval_every=6)
+# The paper's protocol (§III-E: every network after 10 epochs) on the crops' 5 cv folds: the
+# recipe above for 10 epochs, every arm's heads starting at zero (with PyTorch's random heads the
+# narrow U-Net and FCN fell into flat or wrong maps at some seeds: docs/RESULTS.md).
+_CORNELL_RGB_PAPER = dict(_CORNELL_RGB, epochs=10, eval_every=10, head_init="zero")
 
 # What the built-in data buys on real images: W18-small on 25, 100, 250 and all real training
 # crops, from scratch and from one run on built-in RGB scenes, each with the budget above.
@@ -138,9 +150,12 @@ PRESETS: dict[str, GridSpec] = {
         image_size=96, batch_size=16, epochs=20, lr=2e-3, weight_decay=1e-4, lr_schedule="cosine",
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", **SIM2REAL_DATA, level_depth=True,
         eval_every=10)),
-    # The paper's ablation on real images: 7 arms x 3 seeds on the fixed split of the Cornell
-    # crops (give --data-dir); its wall time: docs/RESULTS.md.
-    "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),
+    # The paper's ablation on real images: 7 arms, each on the 5 cv folds of the Cornell crops
+    # (give --data-dir; the fixed held-out blocks stay unseen) at one seed, paired by fold; more
+    # seeds with --seeds 0 1 (the finished runs are kept). Its wall time: docs/RESULTS.md.
+    "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0], dict(_CORNELL_RGB_PAPER), folds=[0, 1, 2, 3, 4]),
+    # The first grid (2026-12-17): 6 epochs, PyTorch's random heads, 3 seeds on the fixed split.
+    "cornell_rgb_ablation_6ep": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),
     # The learning curve: 8 arms x 2 seeds and the pretraining run, with --reuse of the
     # ablation (its HRG-Net runs are the 'scratch, all real' arm).
     "cornell_rgb_curve": GridSpec(_CURVE_ARMS, ["rgb"], [0, 1], dict(_CORNELL_RGB), pretrain=_BUILTIN_RGB),
@@ -150,15 +165,18 @@ PRESETS: dict[str, GridSpec] = {
 
 
 def run_configs(spec: GridSpec, out: Path) -> list[tuple[Arm, TrainConfig]]:
-    """One TrainConfig per (arm, input, seed), all sharing data and budget; seed-major, so that
-    a grid stopped part-way has every arm for its first seeds."""
+    """One TrainConfig per (arm, input, seed, fold), all sharing data and budget; seed- and
+    fold-major, so that a grid stopped part-way has every arm for its first (seed, fold) units:
+    complete pairs for the paired comparison."""
     runs = []
-    for seed in spec.seeds:
+    for seed, fold in [(s, k) for s in spec.seeds for k in (spec.folds or [None])]:
         for arm in spec.arms:
             for mode in spec.inputs:
-                name = f"{_slug(arm.label)}__{mode}__seed{seed}"
+                name = f"{_slug(arm.label)}__{mode}__seed{seed}" + ("" if fold is None else f"__fold{fold}")
                 overrides = {k: v for k, v in arm.overrides.items() if k != "layer_fusion"}
                 fields = {**spec.base, **arm.config}
+                if fold is not None:
+                    fields.update(split="cv", fold=fold)
                 if fields.get("init_from") == PRETRAINED:
                     fields["init_from"] = str(out / "pretrain")
                 if fields.get("dataset", "synthetic") == "synthetic" and not fields.get("data_dir"):
@@ -176,12 +194,14 @@ def _slug(label: str) -> str:
 
 def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, Any]]:
     """Train and evaluate every run not finished yet; returns one result row per run."""
+    check_routing(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "grid.json").write_text(json.dumps(dataclasses.asdict(spec), indent=1) + "\n")
+    (out / "grid.json").write_text(json.dumps({**dataclasses.asdict(spec), **routing()}, indent=1) + "\n")
     rows = []
     runs = run_configs(spec, out)
     pretrained = pretrain(spec, out, quiet) if spec.pretrain else None
     finished = finished_runs(spec.reuse)
+    macs: dict[str, int] = {}
     for i, (arm, cfg) in enumerate(runs):
         workdir = Path(cfg.workdir)
         same = finished.get(_identity(cfg))
@@ -194,13 +214,17 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
         val_flags = ("--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
         if not results.is_file():
             if not quiet:
-                print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}", flush=True)
+                print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}{_fold(cfg)}",
+                      flush=True)
+            t0 = time.perf_counter()
             res = train(cfg, quiet=quiet)
+            _add_train_time(workdir, time.perf_counter() - t0)  # resumed runs add up
             if res.interrupted:
                 raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
             score_once(workdir, *val_flags)
         elif not quiet:
-            print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}: done, skipped")
+            print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}{_fold(cfg)}: "
+                  "done, skipped")
         real = {}
         for name, (kind, folder) in spec.real.items():
             real[f"real_{name}"] = score_once(workdir, "--dataset", kind, "--data-dir", folder, "--split", "all",
@@ -211,12 +235,17 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
             results.unlink()
             r = score_once(workdir, *val_flags)
         n_train = json.loads((workdir / "model.json").read_text()).get("train_samples")
+        key = json.dumps([cfg.model, cfg.model_kwargs(), cfg.input, cfg.image_size], sort_keys=True)
+        if key not in macs:
+            macs[key] = _multiply_adds(cfg)
         rows.append({"arm": arm.label, "model": cfg.model, "input": cfg.input, "seed": cfg.seed,
+                     "fold": "" if cfg.split != "cv" else cfg.fold,
                      "layer_fusion": cfg.layer_fusion if cfg.model.startswith("hrgnet") else "",
                      "accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
                      "no_grasp_rate": r["no_grasp_rate"], "collapsed": collapsed(r),
                      "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
-                     "params": _params(cfg), "train_images": cfg.train_images, "n_train": n_train,
+                     "params": _params(cfg), "multiply_adds": macs[key], "train_s": _train_time(workdir),
+                     "train_images": cfg.train_images, "n_train": n_train,
                      "pretrained": bool(cfg.init_from),
                      **real, "workdir": str(workdir)})
     write_outputs(rows, spec.base, spec.real, out)
@@ -225,15 +254,55 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
     return rows
 
 
+def _fold(cfg: TrainConfig) -> str:
+    return f", fold {cfg.fold}" if cfg.split == "cv" else ""
+
+
+def _add_train_time(workdir: Path, seconds: float) -> None:
+    path = workdir / "train_wall.json"
+    before = json.loads(path.read_text())["train_s"] if path.is_file() else 0.0
+    path.write_text(json.dumps({"train_s": before + seconds}) + "\n")
+
+
+def _train_time(workdir: Path) -> float | None:
+    """Seconds of training (all resumed parts) of a run trained by this harness, else None."""
+    path = workdir / "train_wall.json"
+    return float(json.loads(path.read_text())["train_s"]) if path.is_file() else None
+
+
+def routing() -> dict[str, Any]:
+    """What besides the config changes a run's bits on this machine: the convolution library XLA
+    uses (docs/PERFORMANCE.md). Kept in grid.json; runs made under another are never mixed in."""
+    return {"eigen_convolutions": eigen_convolutions_in_effect()}
+
+
+def check_routing(out: Path) -> None:
+    """Refuse to continue a grid in OUT whose finished runs were made under another convolution
+    library (its grid.json says which; a grid.json without the record predates it)."""
+    path = out / "grid.json"
+    if path.is_file():
+        old = json.loads(path.read_text()).get("eigen_convolutions")
+        if old != routing()["eigen_convolutions"]:
+            raise SystemExit(f"[ablate] {path}: its runs were made with eigen_convolutions={old}, this process has "
+                             f"{routing()['eigen_convolutions']} (the bits differ); give a new --out")
+
+
 def _identity(cfg: TrainConfig) -> str:
     """Everything that makes a run's result, its workdir left out."""
     return json.dumps({**dataclasses.asdict(cfg), "workdir": None}, sort_keys=True)
 
 
 def finished_runs(grids: list[str]) -> dict[str, Path]:
-    """Finished runs (results.json written) of other grids' OUT folders, by their config."""
+    """Finished runs (results.json written) of other grids' OUT folders, by their config; only
+    grids made under this process's convolution library (grid.json's record)."""
     found = {}
     for grid in grids:
+        record = Path(grid) / "grid.json"
+        made = json.loads(record.read_text()).get("eigen_convolutions") if record.is_file() else None
+        if made != routing()["eigen_convolutions"]:
+            print(f"[ablate] --reuse {grid}: made with eigen_convolutions={made}, not "
+                  f"{routing()['eigen_convolutions']}: its runs are not reused")
+            continue
         for config in sorted(Path(grid).glob("runs/*/config.json")):
             if (config.parent / "results.json").is_file():
                 found[_identity(TrainConfig.from_dict(json.loads(config.read_text())))] = config.parent
@@ -271,6 +340,11 @@ def _params(cfg: TrainConfig) -> int:
     return models.param_count(cfg.model, input_channels=models.INPUT_CHANNELS[cfg.input], **cfg.model_kwargs())
 
 
+def _multiply_adds(cfg: TrainConfig) -> int:
+    """Multiply-adds of one forward pass at the run's input size."""
+    return models.multiply_adds(cfg.model, models.INPUT_CHANNELS[cfg.input], cfg.image_size, **cfg.model_kwargs())
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ablation CLI."""
     ap = argparse.ArgumentParser(description="Run an ablation grid of training runs.")
@@ -280,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--fusion", choices=("on", "off", "both"), default=None, help="HRG-Net layer fusion arms")
     ap.add_argument("--inputs", nargs="+", choices=("d", "rgb", "rgbd"), default=None)
     ap.add_argument("--seeds", nargs="+", type=int, default=None)
+    ap.add_argument("--folds", nargs="+", default=None, metavar="K",
+                    help="cv folds of the Cornell crops each (arm, seed) trains on (0-4), or 'fixed': the "
+                         "dataset's fixed split (its held-out blocks), as presets without folds do")
     for name, kind in (("epochs", int), ("image_size", int), ("batch_size", int), ("lr", float),
                        ("lr_warmup", float), ("max_steps", int), ("synthetic_num", int), ("dataset", str), ("data_dir", str)):
         ap.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
@@ -300,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
 def spec_from_args(args: argparse.Namespace) -> GridSpec:
     """The preset (default: cpu) with any flags applied on top."""
     base = PRESETS[args.preset or "cpu"]
-    spec = GridSpec(list(base.arms), list(base.inputs), list(base.seeds), dict(base.base),
+    spec = GridSpec(list(base.arms), list(base.inputs), list(base.seeds), dict(base.base), list(base.folds),
                     pretrain=dict(base.pretrain) if base.pretrain else None)
     if args.models:
         fusion = {"on": [True], "off": [False], "both": [True, False]}[args.fusion or "on"]
@@ -315,6 +392,8 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
         spec.inputs = args.inputs
     if args.seeds:
         spec.seeds = args.seeds
+    if args.folds:
+        spec.folds = [] if args.folds == ["fixed"] else [_fold_number(k) for k in args.folds]
     for name in ("epochs", "image_size", "batch_size", "lr", "lr_warmup", "max_steps", "synthetic_num", "dataset",
                  "data_dir"):
         if getattr(args, name) is not None:
@@ -339,6 +418,12 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
             raise SystemExit(f"--real {item!r}: expected cornell=DIR or jacquard=DIR")
         spec.real[name] = (name, folder)
     return spec
+
+
+def _fold_number(text: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) < 5:
+        raise SystemExit(f"--folds {text!r}: expected cv folds 0-4 or 'fixed'")
+    return int(text)
 
 
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:

@@ -139,6 +139,11 @@ class TrainConfig:
     # Where the width map is regressed: all (every pixel, paper eq. 2) | grasp (only where the Q
     # target is positive, the pixels the decoder reads it at; docs/RESULTS.md)
     width_loss: str = "all"
+    # The grasp heads' initial kernels: torch (PyTorch's default, as the authors' code) | zero
+    # (the first prediction is the all-zero maps, the loss's own plateau, so the first steps
+    # carry the targets' signal instead of shrinking random maps: the ablation's narrow
+    # baselines, docs/RESULTS.md)
+    head_init: str = "torch"
     layer_fusion: bool = True
     seed: int = 0
     workdir: str = "workdir"
@@ -212,7 +217,8 @@ class TrainConfig:
     def validate(self) -> "TrainConfig":
         """Fail early, naming the bad value."""
         choices = {"dataset": registry.names(), "input": ("d", "rgb", "rgbd"),
-                   "loss": ("mse", "smooth_l1"), "width_loss": ("all", "grasp"), "split": ("auto", "image", "object", "fixed", "cv"),
+                   "loss": ("mse", "smooth_l1"), "width_loss": ("all", "grasp"), "head_init": ("torch", "zero"),
+                   "split": ("auto", "image", "object", "fixed", "cv"),
                    "augment": ("quarter_zoom", "affine"),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
                    "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine"),

@@ -80,11 +80,14 @@ def learning_rate(cfg: TrainConfig, steps_per_epoch: int = 1) -> float | optax.S
 
 
 def init_state(module: Any, tx: optax.GradientTransformation, key: jax.Array, input_channels: int,
-               image_size: int) -> TrainState:
-    """Initial TrainState from `key` (pure: use under jax.eval_shape for shapes)."""
+               image_size: int, head_init: str = "torch") -> TrainState:
+    """Initial TrainState from `key` (pure: use under jax.eval_shape for shapes); head_init
+    "zero" starts the grasp heads' kernels at zero (TrainConfig.head_init)."""
     x = jnp.zeros((1, image_size, image_size, input_channels), jnp.float32)
     variables = module.init(key, x, train=False)
     params = variables["params"]
+    if head_init == "zero":
+        params = models.zero_heads(params)
     return TrainState(jnp.zeros((), jnp.int32), params, variables.get("batch_stats", {}), tx.init(params))
 
 
@@ -254,7 +257,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
 
     # One seed, named keys (STYLE §5): the init key; the data streams are seeded in the loaders.
     init_key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
-    init_fn = lambda k: state_to_tree(init_state(module, tx, k, channels, cfg.image_size))
+    init_fn = lambda k: state_to_tree(init_state(module, tx, k, channels, cfg.image_size, cfg.head_init))
     # restore straight into replicated (every process's) arrays: no host-local detour
     abstract = jax.tree_util.tree_map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=placement.replicated),
                                       jax.eval_shape(init_fn, init_key))

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hrg_jax import ablate
+from hrg_jax import ablate, models
 from hrg_jax.config import parse_args
 
 
@@ -111,11 +111,21 @@ def test_cornell_rgb_presets_are_fair() -> None:
     runs = ablate.run_configs(spec, Path("out"))
     labels = [a.label for a in spec.arms]
     assert labels == ["FCN", "FCN+residual", "U-Net", "GR-ConvNet", "GG-CNN", "HRG-Net", "HRG-Net (no fusion)"]
-    assert len(spec.seeds) >= 3 and len(runs) == len(spec.arms) * len(spec.seeds)
-    assert [c.seed for _, c in runs[:len(spec.arms)]] == [spec.seeds[0]] * len(spec.arms)  # seed-major order
-    budgets = {(c.dataset, c.input, c.epochs, c.image_size, c.batch_size, c.lr, c.augment, c.width_scale)
+    assert spec.folds == [0, 1, 2, 3, 4] and len(runs) == len(spec.arms) * len(spec.seeds) * 5
+    # (seed, fold)-major: a grid stopped part-way holds complete pairs
+    assert [(c.seed, c.fold, c.split) for _, c in runs[:len(spec.arms)]] == [(spec.seeds[0], 0, "cv")] * len(spec.arms)
+    assert len({c.workdir for _, c in runs}) == len(runs)
+    budgets = {(c.dataset, c.input, c.epochs, c.image_size, c.batch_size, c.lr, c.augment, c.width_scale, c.head_init)
                for _, c in runs}
-    assert budgets == {("cornell_crops", "rgb", 6, 112, 16, 2e-3, "affine", 75.0)}
+    assert budgets == {("cornell_crops", "rgb", 10, 112, 16, 2e-3, "affine", 75.0, "zero")}  # the paper's 10 epochs
+    old = ablate.run_configs(_with_data(ablate.PRESETS["cornell_rgb_ablation_6ep"]), Path("out"))
+    assert {(c.epochs, c.split, c.head_init) for _, c in old} == {(6, "auto", "torch")} and len(old) == 21
+    fixed = ablate.spec_from_args(ablate.build_parser().parse_args(
+        ["--preset", "cornell_rgb_ablation", "--out", "o", "--folds", "fixed", "--seeds", "3", "--arms", "FCN"]))
+    assert [(c.seed, c.split) for _, c in ablate.run_configs(_with_data(fixed), Path("o"))] == [(3, "auto")]
+    with pytest.raises(SystemExit, match="folds 0-4"):
+        ablate.spec_from_args(ablate.build_parser().parse_args(["--preset", "cornell_rgb_ablation", "--out", "o",
+                                                                "--folds", "5"]))
     curve = _with_data(ablate.PRESETS["cornell_rgb_curve"])
     cruns = ablate.run_configs(curve, Path("out"))
     assert {(c.train_images, bool(c.init_from)) for _, c in cruns} == {(n, p) for n in (25, 100, 250, 0)
@@ -137,11 +147,26 @@ def test_cornell_rgb_ablation_tiny_budget_on_real_crops(tmp_path: Path) -> None:
     crops = shared_path("cornell_crops")
     out = tmp_path / "grid"
     rows = ablate.main(["--preset", "cornell_rgb_ablation", "--data-dir", str(crops), "--out", str(out),
-                        "--models", "ggcnn", "--seeds", "0", "--image-size", "32", "--batch-size", "4",
-                        "--max-steps", "2", "--quiet"])
+                        "--models", "ggcnn", "--seeds", "0", "--folds", "fixed", "--image-size", "32",
+                        "--batch-size", "4", "--max-steps", "2", "--quiet"])
     assert len(rows) == 1 and rows[0]["n_images"] == 128 and rows[0]["params"] > 0  # the fixed held-out blocks
+    assert rows[0]["multiply_adds"] == models.multiply_adds("ggcnn", 3, 32) and rows[0]["train_s"] > 0
     md = (out / "results.md").read_text()
-    assert "ggcnn" in md and "dataset=cornell_crops" in md and "augment=affine" in md
+    assert "ggcnn" in md and "dataset=cornell_crops" in md and "augment=affine" in md and "head_init=zero" in md
+    # one cv fold: trained on the other four, scored on its own 188 crops
+    rows = ablate.main(["--preset", "cornell_rgb_ablation", "--data-dir", str(crops), "--out", str(tmp_path / "cv"),
+                        "--models", "ggcnn", "--seeds", "0", "--folds", "0", "--image-size", "32",
+                        "--batch-size", "4", "--max-steps", "2", "--quiet"])
+    assert [(r["fold"], r["n_images"]) for r in rows] == [(0, 188)]
+    assert json.loads((tmp_path / "cv" / "runs" / "ggcnn__rgb__seed0__fold0" / "config.json").read_text())["split"] == "cv"
+    # a grid made under another convolution library is neither continued nor reused
+    grid = json.loads((out / "grid.json").read_text())
+    (out / "grid.json").write_text(json.dumps({**grid, "eigen_convolutions": not grid["eigen_convolutions"]}))
+    with pytest.raises(SystemExit, match="eigen_convolutions"):
+        ablate.main(["--preset", "cornell_rgb_ablation", "--data-dir", str(crops), "--out", str(out),
+                     "--models", "ggcnn", "--seeds", "0", "--folds", "fixed", "--image-size", "32",
+                     "--batch-size", "4", "--max-steps", "2", "--quiet"])
+    assert ablate.finished_runs([str(out)]) == {} and len(ablate.finished_runs([str(tmp_path / "cv")])) == 1
 
 
 def test_learning_curve_pretrains_once_and_fine_tunes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -197,13 +222,47 @@ def test_a_collapsed_run_is_reported_not_averaged(tmp_path: Path) -> None:
             {**base, "seed": 2, "accuracy": 0.0, "collapsed": True},
             {**base, "arm": "U-Net", "seed": 0, "accuracy": 0.5, "collapsed": False}]
     s = {r["arm"]: r for r in summarise(rows)}
-    assert s["FCN"]["n"] == 2 and abs(s["FCN"]["mean"] - 0.65) < 1e-12 and s["FCN"]["collapsed"] == [2]
+    assert s["FCN"]["n"] == 2 and abs(s["FCN"]["mean"] - 0.65) < 1e-12 and s["FCN"]["collapsed"] == ["2"]
     assert s["U-Net"]["collapsed"] == []
     write_outputs(rows, {"epochs": 6}, {}, tmp_path)
     text = (tmp_path / "results.md").read_text()
-    assert "| FCN | rgb | 1,000 | 65.0 ± 7.1 % | 60.0 | 70.0 | 2 | 2 |" in text
-    assert "**Collapsed**" in text and "FCN (rgb) seed 2" in text
+    assert "| FCN | rgb | 1,000 | – | 65.0 ± 7.1 % | 60.0 | 70.0 | 2 | 2 | – |" in text
+    assert "**Collapsed**" in text and "FCN (rgb) 2" in text
     write_outputs(rows[:2], {"epochs": 6}, {}, tmp_path)
     assert "No run collapsed." in (tmp_path / "results.md").read_text()
     write_outputs(rows[2:3], {"epochs": 6}, {}, tmp_path)
-    assert "| FCN | rgb | 1,000 | – (every seed collapsed) | – | – | 0 | 2 |" in (tmp_path / "results.md").read_text()
+    assert "| FCN | rgb | 1,000 | – | – (every run collapsed) | – | – | 0 | 2 | – |" in (tmp_path / "results.md").read_text()
+
+
+def test_paired_comparison_bootstrap_sign_count_and_verdict(tmp_path: Path) -> None:
+    """Paired differences over (seed, fold) units: the mean, an interval that holds the mean and
+    shrinks to it for equal differences, the sign count, and the verdict's three cases."""
+    from hrg_jax.ablate_report import comparisons, paired, write_outputs
+
+    def rows(diffs: list[float], collapse: int | None = None) -> list[dict]:
+        out = []
+        for i, d in enumerate(diffs):
+            unit = {"input": "rgb", "seed": i // 5, "fold": i % 5, "params": 10, "n_images": 100,
+                    "workdir": str(tmp_path / "none")}
+            out.append({**unit, "arm": "HRG-Net", "accuracy": 0.5 + d, "collapsed": False})
+            out.append({**unit, "arm": "GG-CNN", "accuracy": 0.5, "collapsed": i == collapse})
+        return out
+
+    up = paired(rows([0.02, 0.03, 0.01, 0.04, 0.02, 0.03]), "HRG-Net", "GG-CNN", "rgb")
+    assert up is not None and up["pairs"] == 6 and (up["wins"], up["ties"], up["losses"]) == (6, 0, 0)
+    assert abs(up["mean"] - 0.025) < 1e-12 and 0 < up["low"] <= up["mean"] <= up["high"] and up["verdict"] == "agrees"
+    flat = paired(rows([0.02] * 4), "HRG-Net", "GG-CNN", "rgb")
+    assert abs(flat["low"] - 0.02) < 1e-12 and abs(flat["high"] - 0.02) < 1e-12
+    down = paired(rows([-0.05, -0.04, -0.06]), "HRG-Net", "GG-CNN", "rgb")
+    assert down["verdict"] == "disagrees: GG-CNN better" and down["high"] < 0 and down["losses"] == 3
+    mixed = paired(rows([0.05, -0.05, 0.0, 0.01]), "HRG-Net", "GG-CNN", "rgb")
+    assert mixed["verdict"] == "not separated" and mixed["low"] < 0 < mixed["high"] and mixed["ties"] == 1
+    dropped = paired(rows([0.02, 0.03, 0.01], collapse=1), "HRG-Net", "GG-CNN", "rgb")
+    assert dropped["pairs"] == 2 and dropped["dropped"] == 1
+    assert paired(rows([0.02]), "HRG-Net", "U-Net", "rgb") is None  # an arm the grid lacks
+    assert [(c["better"], c["worse"]) for c in comparisons(rows([0.1, 0.2]))] == [("HRG-Net", "GG-CNN")]
+    assert paired(rows([0.02, 0.03]), "HRG-Net", "GG-CNN", "rgb") == paired(rows([0.02, 0.03]), "HRG-Net", "GG-CNN", "rgb")
+    write_outputs(rows([0.02, 0.03, 0.01, 0.04, 0.02, 0.03]), {"epochs": 10}, {}, tmp_path)
+    text = (tmp_path / "results.md").read_text()
+    assert "| HRG-Net > GG-CNN | rgb | 6 | +2.5 |" in text and "| 6 / 0 / 0 | agrees |" in text
+    assert "cv validation fold" in text and "500 images over the folds" in text  # folds 0-4 once, not per seed

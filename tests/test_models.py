@@ -88,9 +88,49 @@ def test_every_model_builds_and_runs_under_jit(name: str) -> None:
                 assert bool(jnp.all(jnp.isfinite(v)))
 
 
-@pytest.mark.parametrize("name, overrides", [
-    ("hrgnet_tiny", {}), ("ggcnn", {}), ("grconvnet", {"channel_size": 4, "num_res_blocks": 1}),
-    ("fcn", {"channels": (4, 8, 8), "num_blocks": 1}), ("unet", {"features": (4, 8)})])
+_SMALL = [("hrgnet_tiny", {}), ("ggcnn", {}), ("grconvnet", {"channel_size": 4, "num_res_blocks": 1}),
+          ("fcn", {"channels": (4, 8, 8), "num_blocks": 1}), ("unet", {"features": (4, 8)})]
+
+
+@pytest.mark.parametrize("name, overrides", _SMALL)
+def test_zero_heads_start_every_model_at_the_all_zero_maps(name: str, overrides: dict) -> None:
+    """head_init "zero" (TrainConfig): the four head kernels, and nothing else, start at zero, so
+    the first prediction is zero everywhere; the body keeps its random start."""
+    from hrg_jax.train import init_state
+
+    m = models.get(name, 3, **overrides)
+    x = jnp.asarray(np.random.default_rng(1).normal(size=(2, 24, 24, 3)), jnp.float32)
+    tx = __import__("optax").sgd(0.1)
+    torch_init = init_state(m, tx, jax.random.key(0), 3, 24)
+    zero = init_state(m, tx, jax.random.key(0), 3, 24, "zero")
+    changed = [jax.tree_util.keystr(p) for (p, a), b in zip(jax.tree_util.tree_leaves_with_path(torch_init.params),
+                                                           jax.tree_util.tree_leaves(zero.params)) if not np.array_equal(a, b)]
+    assert sorted(changed) == sorted(f"['{k}_output']['kernel']" for k in layers.HEADS) or name == "hrgnet_tiny"
+    assert len(changed) == 4 and all(c.endswith("_output']['kernel']") for c in changed)
+    out = m.apply({"params": zero.params, "batch_stats": zero.batch_stats}, x, train=False)
+    assert all(float(jnp.abs(v).max()) == 0.0 for v in out.values())
+    assert any(float(jnp.abs(v).max()) > 0 for v in m.apply({"params": torch_init.params, "batch_stats":
+                                                              torch_init.batch_stats}, x, train=False).values())
+    with pytest.raises(ValueError, match="zero_heads"):
+        models.zero_heads({"conv": {"kernel": jnp.ones(3)}})
+
+
+def test_multiply_adds_follow_the_convolutions() -> None:
+    """Half XLA's operation count: within a few percent of a hand count of the convolutions' taps
+    (XLA leaves out the taps on the zero padding and adds the elementwise ops), and about 4x for
+    twice the input side."""
+    fcn = dict(channels=(4, 8, 8), num_blocks=1)
+    small, large = models.multiply_adds("fcn", 3, 32, **fcn), models.multiply_adds("fcn", 3, 64, **fcn)
+    assert 3.9 < large / small < 4.5  # the 9x9 convs' padded border is a larger share at 32 px
+    got = models.multiply_adds("unet", 1, 32, features=(4,))
+    # downs.0 (1->4->4) and ups.1 (8->4->4) at 32x32, the bottleneck (4->8->8) at 16x16, 3x3 taps;
+    # the 2x2 transposed conv (8->4) and the four 1x1 heads
+    taps = 32 * 32 * 9 * (1 * 4 + 4 * 4) + 16 * 16 * 9 * (4 * 8 + 8 * 8) + 32 * 32 * 9 * (8 * 4 + 4 * 4)
+    taps += 32 * 32 * 8 * 4 + 32 * 32 * 4 * 4
+    assert 0.85 * taps < got < 1.1 * taps, (got, taps)
+
+
+@pytest.mark.parametrize("name, overrides", _SMALL)
 def test_outputs_at_input_resolution_for_odd_sizes(name: str, overrides: dict) -> None:
     m = models.get(name, 1, **overrides)
     x = jax.ShapeDtypeStruct((1, 37, 46, 1), jnp.float32)

@@ -22,9 +22,10 @@ from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACT
 from hrg_jax.inputs import INPUT_MODES
 from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.runtime import enable_onednn
-from hrg_jax.models.registry import abstract_variables, count, get, names, param_count, register
+from hrg_jax.models.layers import zero_heads
+from hrg_jax.models.registry import abstract_variables, count, get, multiply_adds, names, param_count, register
 
-__all__ = ["get", "names", "param_count", "register", "save", "load", "load_variables", "Predictor", "prepare_inference", "inference_model", "PRECISIONS",
+__all__ = ["get", "names", "param_count", "multiply_adds", "zero_heads", "register", "save", "load", "load_variables", "Predictor", "prepare_inference", "inference_model", "PRECISIONS",
            "INPUT_CHANNELS", "WIDTH_SCALE"]
 
 # Input modes and their channel counts (channel order depth, R, G, B for rgbd): the data

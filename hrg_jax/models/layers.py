@@ -3,6 +3,7 @@ with PyTorch's padding/output_padding, BatchNorm with PyTorch's running-statisti
 and half-pixel bilinear resizing (docs/FACTS.md §4)."""
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import flax.linen as nn
@@ -14,7 +15,7 @@ from hrg_jax.models.resize import fit_to, resize_bilinear
 
 __all__ = ["HEADS", "Array", "Dtype", "Padding", "BatchNorm", "Conv", "ConvParams", "ConvTranspose",
            "UpsampledConcatConv1x1", "check_input", "conv", "conv_params", "fit_to", "head_maps", "heads",
-           "materialize", "resize_bilinear", "split_heads", "torch_kernel_init"]
+           "materialize", "resize_bilinear", "split_heads", "torch_kernel_init", "zero_heads"]
 
 # PyTorch's default init: kaiming_uniform(a=sqrt(5)) = U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
 torch_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
@@ -204,6 +205,32 @@ def head_maps(x: Array, kernel: int, dtype: Dtype | None = None) -> Array:
     d = dtype or x.dtype
     y = conv2d(x.astype(d), pack_kernel(w, 1, d), 1, ((0, 0), (0, 0)), w.shape) + b.astype(d)
     return y.astype(jnp.float32)
+
+
+def zero_heads(params: Mapping[str, Any]) -> dict[str, Any]:
+    """`params` with the kernel of every grasp head (a module named "<k>_output", at any depth)
+    set to zero: with the heads' zero biases, the model's first prediction is the all-zero maps."""
+    zeroed: list[str] = []
+
+    def walk(tree: Mapping[str, Any], name: str) -> dict[str, Any]:
+        out = {}
+        for key, value in tree.items():
+            if isinstance(value, Mapping):
+                out[key] = walk(value, key)
+            elif key == "kernel" and name in _HEAD_MODULES:
+                out[key] = jnp.zeros_like(value)
+                zeroed.append(name)
+            else:
+                out[key] = value
+        return out
+
+    walked = walk(params, "")
+    if sorted(zeroed) != sorted(_HEAD_MODULES):
+        raise ValueError(f"zero_heads: expected one kernel for each of {sorted(_HEAD_MODULES)}, found {sorted(zeroed)}")
+    return walked
+
+
+_HEAD_MODULES = frozenset(f"{k}_output" for k in HEADS)
 
 
 def split_heads(y: Array) -> dict[str, Array]:

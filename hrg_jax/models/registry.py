@@ -1,4 +1,5 @@
-"""Model registry: builders registered by name, `get`, and allocation-free `param_count`."""
+"""Model registry: builders registered by name, `get`, allocation-free `param_count` and
+`multiply_adds`."""
 from __future__ import annotations
 
 import dataclasses
@@ -67,3 +68,15 @@ def param_count(name: str, input_channels: int = 4, **overrides: Any) -> int:
     """Learnable parameters of a registered model (BatchNorm statistics excluded), no allocation."""
     module = get(name, input_channels=input_channels, **overrides)
     return count(abstract_variables(module, input_channels)["params"])
+
+
+def multiply_adds(name: str, input_channels: int = 4, image_size: int = 224, **overrides: Any) -> int:
+    """Multiply-adds of one forward pass on one image_size x image_size image (evaluation mode):
+    half of XLA's floating-point operation count of the lowered program, which counts a
+    convolution's multiply and add as two; nothing is compiled or allocated."""
+    module = get(name, input_channels=input_channels, **overrides)
+    variables = abstract_variables(module, input_channels, image_size)
+    x = jax.ShapeDtypeStruct((1, image_size, image_size, input_channels), jnp.float32)
+    cost = jax.jit(lambda v, x: module.apply(v, x, train=False)).lower(variables, x).cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost  # older jax: one dict per device
+    return int(round(float(cost["flops"]) / 2))
