@@ -358,7 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="cv folds of the Cornell crops each (arm, seed) trains on (0-4), or 'fixed': the "
                          "dataset's fixed split (its held-out blocks), as presets without folds do")
     for name, kind in (("epochs", int), ("image_size", int), ("batch_size", int), ("lr", float),
-                       ("lr_warmup", float), ("max_steps", int), ("synthetic_num", int), ("dataset", str), ("data_dir", str)):
+                       ("lr_warmup", float), ("max_steps", int), ("synthetic_num", int), ("dataset", str), ("data_dir", str),
+                       ("head_init", str)):
         ap.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
     ap.add_argument("--real", action="append", default=[], metavar="NAME=DIR",
                     help="also evaluate every run on a real dataset folder (NAME cornell or jacquard), "
@@ -395,7 +396,7 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
     if args.folds:
         spec.folds = [] if args.folds == ["fixed"] else [_fold_number(k) for k in args.folds]
     for name in ("epochs", "image_size", "batch_size", "lr", "lr_warmup", "max_steps", "synthetic_num", "dataset",
-                 "data_dir"):
+                 "data_dir", "head_init"):
         if getattr(args, name) is not None:
             spec.base[name] = getattr(args, name)
             if spec.pretrain is not None and name not in ("dataset", "data_dir"):
