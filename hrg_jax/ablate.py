@@ -55,7 +55,7 @@ class GridSpec:
     # other four folds train, fold K scores); empty: the base config's split (the fixed
     # held-out blocks of the crops). A paired unit of the comparison is one (seed, fold).
     folds: list[int] = field(default_factory=list)
-    # Real datasets every run is also evaluated on: name -> (dataset kind, folder), e.g. the
+    # Real datasets every run is also evaluated on: name -> (dataset, folder), e.g. the
     # real Cornell and Jacquard samples (``--real cornell=DIR``); split "all", defaults only.
     real: dict[str, tuple[str, str]] = field(default_factory=dict)
     # TrainConfig fields of one run trained first, in OUT/pretrain, that arms start from by

@@ -233,5 +233,5 @@ def test_a_new_dataset_is_one_registration(jacquard_dir, monkeypatch):
         TrainConfig(dataset="views", data_dir=str(jacquard_dir), input="rgb", split="image").validate()
     with pytest.raises(ValueError, match="RGB images only"):
         TrainConfig(dataset="views", data_dir=str(jacquard_dir), input="d").validate()
-    with pytest.raises(ValueError, match="dataset kind must be one of"):
+    with pytest.raises(ValueError, match="dataset must be one of the registered datasets"):
         build_dataset("nonesuch", jacquard_dir)

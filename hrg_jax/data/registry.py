@@ -78,7 +78,7 @@ def find(name: str) -> Dataset | None:
 def get(name: str) -> Dataset:
     """The dataset of that name; a clear error naming the datasets."""
     if name not in _REGISTRY:
-        raise ValueError(f"dataset kind must be one of {names()}, got {name!r}")
+        raise ValueError(f"dataset must be one of the registered datasets {names()}, got {name!r}")
     return _REGISTRY[name]
 
 
