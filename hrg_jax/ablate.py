@@ -18,9 +18,9 @@ multiply-adds, and the paper's claims as paired differences with bootstrap inter
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,9 +121,16 @@ _CORNELL_RGB = dict(
     dataset="cornell_crops", image_size=112, width_scale=75.0, batch_size=16, epochs=6, lr=2e-3,
     lr_schedule="cosine", weight_decay=1e-4, augment="affine", eval_every=6)
 # The paper's protocol (§III-E: every network after 10 epochs) on the crops' 5 cv folds: the
-# recipe above for 10 epochs, every arm's heads starting at zero (with PyTorch's random heads the
-# narrow U-Net and FCN fell into flat or wrong maps at some seeds: docs/RESULTS.md).
-_CORNELL_RGB_PAPER = dict(_CORNELL_RGB, epochs=10, eval_every=10, head_init="zero")
+# recipe above for 10 epochs. Each arm's heads start as the choice of two (PyTorch's random start
+# or zero) that trained it better on the fixed split's held-out blocks, which no cv fold holds
+# (docs/RESULTS.md: zero for every arm with BatchNorm, where random heads left the narrow U-Net
+# and FCN with flat or wrong maps at some seeds; random for GG-CNN, whose angle maps stayed at
+# zero from a zero start).
+_CORNELL_RGB_PAPER = dict(_CORNELL_RGB, epochs=10, eval_every=10)
+_PAPER_HEAD_INIT = {"FCN": "zero", "FCN+residual": "zero", "U-Net": "zero", "GR-ConvNet": "zero",
+                    "GG-CNN": "torch", "HRG-Net": "zero", "HRG-Net (no fusion)": "zero"}
+_REAL_ARMS_PAPER = [dataclasses.replace(a, config={**a.config, "head_init": _PAPER_HEAD_INIT[a.label]})
+                    for a in _REAL_ARMS]
 
 # What the built-in data buys on real images: W18-small on 25, 100, 250 and all real training
 # crops, from scratch and from one run on built-in RGB scenes, each with the budget above.
@@ -153,7 +160,7 @@ PRESETS: dict[str, GridSpec] = {
     # The paper's ablation on real images: 7 arms, each on the 5 cv folds of the Cornell crops
     # (give --data-dir; the fixed held-out blocks stay unseen) at one seed, paired by fold; more
     # seeds with --seeds 0 1 (the finished runs are kept). Its wall time: docs/RESULTS.md.
-    "cornell_rgb_ablation": GridSpec(_REAL_ARMS, ["rgb"], [0], dict(_CORNELL_RGB_PAPER), folds=[0, 1, 2, 3, 4]),
+    "cornell_rgb_ablation": GridSpec(_REAL_ARMS_PAPER, ["rgb"], [0], dict(_CORNELL_RGB_PAPER), folds=[0, 1, 2, 3, 4]),
     # The first grid (2026-12-17): 6 epochs, PyTorch's random heads, 3 seeds on the fixed split.
     "cornell_rgb_ablation_6ep": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),
     # The learning curve: 8 arms x 2 seeds and the pretraining run, with --reuse of the
@@ -216,9 +223,7 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
             if not quiet:
                 print(f"[ablate] run {i + 1}/{len(runs)}: {arm.label}, input {cfg.input}, seed {cfg.seed}{_fold(cfg)}",
                       flush=True)
-            t0 = time.perf_counter()
             res = train(cfg, quiet=quiet)
-            _add_train_time(workdir, time.perf_counter() - t0)  # resumed runs add up
             if res.interrupted:
                 raise SystemExit("[ablate] interrupted; rerun the same command to continue the grid")
             score_once(workdir, *val_flags)
@@ -244,7 +249,8 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
                      "accuracy": r["accuracy"], "accuracy_topn": r["accuracy_topn"], "n_images": r["n_images"],
                      "no_grasp_rate": r["no_grasp_rate"], "collapsed": collapsed(r),
                      "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
-                     "params": _params(cfg), "multiply_adds": macs[key], "train_s": _train_time(workdir),
+                     "params": _params(cfg), "multiply_adds": macs[key], "head_init": cfg.head_init,
+                     "train_s": _train_time(workdir),
                      "train_images": cfg.train_images, "n_train": n_train,
                      "pretrained": bool(cfg.init_from),
                      **real, "workdir": str(workdir)})
@@ -258,16 +264,15 @@ def _fold(cfg: TrainConfig) -> str:
     return f", fold {cfg.fold}" if cfg.split == "cv" else ""
 
 
-def _add_train_time(workdir: Path, seconds: float) -> None:
-    path = workdir / "train_wall.json"
-    before = json.loads(path.read_text())["train_s"] if path.is_file() else 0.0
-    path.write_text(json.dumps({"train_s": before + seconds}) + "\n")
-
-
 def _train_time(workdir: Path) -> float | None:
-    """Seconds of training (all resumed parts) of a run trained by this harness, else None."""
-    path = workdir / "train_wall.json"
-    return float(json.loads(path.read_text())["train_s"]) if path.is_file() else None
+    """Seconds of a run's training epochs (metrics.csv's wall_s: every epoch once, a run killed
+    and resumed included; evaluation and compiles before the first step left out)."""
+    path = workdir / "metrics.csv"
+    if not path.is_file():
+        return None
+    with path.open() as f:
+        walls = [float(r["wall_s"]) for r in csv.DictReader(f) if r.get("wall_s")]
+    return sum(walls) or None
 
 
 def routing() -> dict[str, Any]:
@@ -401,6 +406,9 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
             spec.base[name] = getattr(args, name)
             if spec.pretrain is not None and name not in ("dataset", "data_dir"):
                 spec.pretrain[name] = getattr(args, name)  # the same budget for the pretraining run
+    if args.head_init is not None:  # one start for every arm, over the preset's per-arm choice
+        spec.arms = [dataclasses.replace(a, config={k: v for k, v in a.config.items() if k != "head_init"})
+                     for a in spec.arms]
     if args.synthetic_meshes:  # the grid's first arm with the meshes added: one change against it
         first = spec.arms[0]
         spec.arms.append(Arm(f"{first.label} + meshes of {Path(args.synthetic_meshes).name}", first.model,

@@ -142,6 +142,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         row = {"arm": arm, "input": mode, "n": len(kept), "mean": statistics.fmean(acc),
                "std": statistics.stdev(acc) if len(acc) > 1 else 0.0, "min": min(acc), "max": max(acc),
                "params": rs[0]["params"], "multiply_adds": rs[0].get("multiply_adds"),
+               "head_init": rs[0].get("head_init", "torch"),
                "train_min": statistics.fmean(walls) / 60 if walls else None,
                # a fold grid: each fold's validation images once (one seed's runs)
                "n_images": sum(r["n_images"] for r in rs if r.get("fold", "") != "" and r["seed"] == rs[0]["seed"])
@@ -171,18 +172,18 @@ def write_outputs(rows: list[dict[str, Any]], base: dict[str, Any], real_sets: d
     real = [k for k in summary[0] if k.startswith("real_")]
     folds = any(r.get("fold", "") != "" for r in rows)
     unit = "runs (seed/fold)" if folds else "seeds"
-    lines = [f"| arm | input | params | multiply-adds | accuracy (mean ± std) | min | max | {unit} | collapsed ({unit}) "
-             "| train min per run |" + "".join(f" {k[5:]} (real, mean ± std) |" for k in real),
-             "|---|---|---:|---:|---|---:|---:|---:|---|---:|" + "---|" * len(real)]
+    lines = [f"| arm | input | params | multiply-adds | heads' start | accuracy (mean ± std) | min | max | {unit} "
+             f"| collapsed ({unit}) | train min per run |" + "".join(f" {k[5:]} (real, mean ± std) |" for k in real),
+             "|---|---|---:|---:|---|---|---:|---:|---:|---|---:|" + "---|" * len(real)]
     for s in summary:
         fell = ", ".join(s["collapsed"]) or "–"
         macs = f"{s['multiply_adds'] / 1e6:,.0f} M" if s.get("multiply_adds") else "–"
         wall = f"{s['train_min']:.1f}" if s.get("train_min") else "–"
+        head = f"{s['arm']} | {s['input']} | {s['params']:,} | {macs} | {s['head_init']}"
         if not s["n"]:  # every run collapsed: nothing to average
-            lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | {macs} | – (every run collapsed) | – | – | 0 "
-                         f"| {fell} | {wall} |" + " – |" * len(real))
+            lines.append(f"| {head} | – (every run collapsed) | – | – | 0 | {fell} | {wall} |" + " – |" * len(real))
             continue
-        lines.append(f"| {s['arm']} | {s['input']} | {s['params']:,} | {macs} | {100 * s['mean']:.1f} ± "
+        lines.append(f"| {head} | {100 * s['mean']:.1f} ± "
                      f"{100 * s['std']:.1f} % | {100 * s['min']:.1f} | {100 * s['max']:.1f} | {s['n']} | {fell} | {wall} |"
                      + "".join(f" {100 * s[k][0]:.1f} ± {100 * s[k][1]:.1f} % |" for k in real))
     fallen = [f"{r['arm']} ({r['input']}) {_unit(r)}" for r in rows if r.get("collapsed")]
@@ -197,7 +198,8 @@ def write_outputs(rows: list[dict[str, Any]], base: dict[str, Any], real_sets: d
                    "below, not separated otherwise.") if found else ""
     text = ("# Ablation results\n\n" + "\n".join(lines) + "\n\n"
             f"Top-1 accuracy of the final model (no best-epoch selection) on {where}, exact rectangle metric; "
-            f"multiply-adds of one forward pass at the runs' input size. Budget shared by every run: {budget}. "
+            f"multiply-adds of one forward pass at the runs' input size; heads' start: the head kernels' "
+            f"initialisation (torch: PyTorch's random one; zero). Budget shared by every run: {budget}. "
             + (f"**Collapsed** (no grasp above the threshold on at least {100 * COLLAPSED_NO_GRASP:.0f}% of the "
                f"held-out images; left out of the means and the pairs): {', '.join(fallen)}." if fallen
                else "No run collapsed.")

@@ -115,9 +115,14 @@ def test_cornell_rgb_presets_are_fair() -> None:
     # (seed, fold)-major: a grid stopped part-way holds complete pairs
     assert [(c.seed, c.fold, c.split) for _, c in runs[:len(spec.arms)]] == [(spec.seeds[0], 0, "cv")] * len(spec.arms)
     assert len({c.workdir for _, c in runs}) == len(runs)
-    budgets = {(c.dataset, c.input, c.epochs, c.image_size, c.batch_size, c.lr, c.augment, c.width_scale, c.head_init)
+    budgets = {(c.dataset, c.input, c.epochs, c.image_size, c.batch_size, c.lr, c.augment, c.width_scale)
                for _, c in runs}
-    assert budgets == {("cornell_crops", "rgb", 10, 112, 16, 2e-3, "affine", 75.0, "zero")}  # the paper's 10 epochs
+    assert budgets == {("cornell_crops", "rgb", 10, 112, 16, 2e-3, "affine", 75.0)}  # the paper's 10 epochs
+    starts = {a.label: c.head_init for a, c in runs}
+    assert starts["GG-CNN"] == "torch" and {v for k, v in starts.items() if k != "GG-CNN"} == {"zero"}
+    one = ablate.spec_from_args(ablate.build_parser().parse_args(
+        ["--preset", "cornell_rgb_ablation", "--out", "o", "--head-init", "torch"]))
+    assert {c.head_init for _, c in ablate.run_configs(_with_data(one), Path("o"))} == {"torch"}
     old = ablate.run_configs(_with_data(ablate.PRESETS["cornell_rgb_ablation_6ep"]), Path("out"))
     assert {(c.epochs, c.split, c.head_init) for _, c in old} == {(6, "auto", "torch")} and len(old) == 21
     fixed = ablate.spec_from_args(ablate.build_parser().parse_args(
@@ -150,9 +155,9 @@ def test_cornell_rgb_ablation_tiny_budget_on_real_crops(tmp_path: Path) -> None:
                         "--models", "ggcnn", "--seeds", "0", "--folds", "fixed", "--image-size", "32",
                         "--batch-size", "4", "--max-steps", "2", "--quiet"])
     assert len(rows) == 1 and rows[0]["n_images"] == 128 and rows[0]["params"] > 0  # the fixed held-out blocks
-    assert rows[0]["multiply_adds"] == models.multiply_adds("ggcnn", 3, 32) and rows[0]["train_s"] > 0
+    assert rows[0]["multiply_adds"] == models.multiply_adds("ggcnn", 3, 32)
     md = (out / "results.md").read_text()
-    assert "ggcnn" in md and "dataset=cornell_crops" in md and "augment=affine" in md and "head_init=zero" in md
+    assert "ggcnn" in md and "dataset=cornell_crops" in md and "augment=affine" in md
     # one cv fold: trained on the other four, scored on its own 188 crops
     rows = ablate.main(["--preset", "cornell_rgb_ablation", "--data-dir", str(crops), "--out", str(tmp_path / "cv"),
                         "--models", "ggcnn", "--seeds", "0", "--folds", "0", "--image-size", "32",
@@ -226,12 +231,20 @@ def test_a_collapsed_run_is_reported_not_averaged(tmp_path: Path) -> None:
     assert s["U-Net"]["collapsed"] == []
     write_outputs(rows, {"epochs": 6}, {}, tmp_path)
     text = (tmp_path / "results.md").read_text()
-    assert "| FCN | rgb | 1,000 | – | 65.0 ± 7.1 % | 60.0 | 70.0 | 2 | 2 | – |" in text
+    assert "| FCN | rgb | 1,000 | – | torch | 65.0 ± 7.1 % | 60.0 | 70.0 | 2 | 2 | – |" in text
     assert "**Collapsed**" in text and "FCN (rgb) 2" in text
     write_outputs(rows[:2], {"epochs": 6}, {}, tmp_path)
     assert "No run collapsed." in (tmp_path / "results.md").read_text()
     write_outputs(rows[2:3], {"epochs": 6}, {}, tmp_path)
-    assert "| FCN | rgb | 1,000 | – | – (every run collapsed) | – | – | 0 | 2 | – |" in (tmp_path / "results.md").read_text()
+    assert "| FCN | rgb | 1,000 | – | torch | – (every run collapsed) | – | – | 0 | 2 | – |" in (tmp_path / "results.md").read_text()
+
+
+def test_train_minutes_are_the_epochs_of_metrics_csv(tmp_path: Path) -> None:
+    """A run's train time sums its epochs' wall_s (a killed and resumed run's epochs once each);
+    a run with no finished epoch has none."""
+    assert ablate._train_time(tmp_path) is None
+    (tmp_path / "metrics.csv").write_text("epoch,step,wall_s\n1,10,12.5\n2,20,11.0\n3,30,\n")
+    assert ablate._train_time(tmp_path) == 23.5
 
 
 def test_paired_comparison_bootstrap_sign_count_and_verdict(tmp_path: Path) -> None:
