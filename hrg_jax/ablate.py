@@ -29,7 +29,7 @@ from hrg_jax import models
 from hrg_jax.ablate_report import collapsed, write_curve, write_outputs
 from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import score_once
-from hrg_jax.runtime import configure_xla, eigen_convolutions_in_effect, use_compile_cache
+from hrg_jax.runtime import bits_differ, bits_record, configure_xla, use_compile_cache
 from hrg_jax.train import train
 
 
@@ -203,7 +203,7 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
     """Train and evaluate every run not finished yet; returns one result row per run."""
     check_routing(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "grid.json").write_text(json.dumps({**dataclasses.asdict(spec), **routing()}, indent=1) + "\n")
+    (out / "grid.json").write_text(json.dumps({**dataclasses.asdict(spec), **bits_record()}, indent=1) + "\n")
     rows = []
     runs = run_configs(spec, out)
     pretrained = pretrain(spec, out, quiet) if spec.pretrain else None
@@ -275,21 +275,15 @@ def _train_time(workdir: Path) -> float | None:
     return sum(walls) or None
 
 
-def routing() -> dict[str, Any]:
-    """What besides the config changes a run's bits on this machine: the convolution library XLA
-    uses (docs/PERFORMANCE.md). Kept in grid.json; runs made under another are never mixed in."""
-    return {"eigen_convolutions": eigen_convolutions_in_effect()}
-
-
 def check_routing(out: Path) -> None:
     """Refuse to continue a grid in OUT whose finished runs were made under another convolution
     library (its grid.json says which; a grid.json without the record predates it)."""
     path = out / "grid.json"
     if path.is_file():
-        old = json.loads(path.read_text()).get("eigen_convolutions")
-        if old != routing()["eigen_convolutions"]:
-            raise SystemExit(f"[ablate] {path}: its runs were made with eigen_convolutions={old}, this process has "
-                             f"{routing()['eigen_convolutions']} (the bits differ); give a new --out")
+        old = json.loads(path.read_text())
+        if bits_differ(old):
+            raise SystemExit(f"[ablate] {path}: its runs were made with eigen_convolutions={old.get('eigen_convolutions')}, "
+                             f"this process has {bits_record()['eigen_convolutions']} (the bits differ); give a new --out")
 
 
 def _identity(cfg: TrainConfig) -> str:
@@ -303,10 +297,10 @@ def finished_runs(grids: list[str]) -> dict[str, Path]:
     found = {}
     for grid in grids:
         record = Path(grid) / "grid.json"
-        made = json.loads(record.read_text()).get("eigen_convolutions") if record.is_file() else None
-        if made != routing()["eigen_convolutions"]:
-            print(f"[ablate] --reuse {grid}: made with eigen_convolutions={made}, not "
-                  f"{routing()['eigen_convolutions']}: its runs are not reused")
+        made = json.loads(record.read_text()) if record.is_file() else {}
+        if bits_differ(made):
+            print(f"[ablate] --reuse {grid}: made with eigen_convolutions={made.get('eigen_convolutions')}, not "
+                  f"{bits_record()['eigen_convolutions']}: its runs are not reused")
             continue
         for config in sorted(Path(grid).glob("runs/*/config.json")):
             if (config.parent / "results.json").is_file():

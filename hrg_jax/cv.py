@@ -29,7 +29,7 @@ from hrg_jax.config import TrainConfig, parse_args as parse_train_args
 from hrg_jax.data import registry
 from hrg_jax.evaluate import score_once
 from hrg_jax.grasp import Q_SIGMA, THRESHOLD
-from hrg_jax.runtime import configure_xla, eigen_convolutions_in_effect, use_compile_cache
+from hrg_jax.runtime import bits_record, configure_xla, use_compile_cache
 from hrg_jax.train import train
 
 N_FOLDS = 5
@@ -51,7 +51,7 @@ def recipe_record(recipe: TrainConfig) -> dict[str, Any]:
     """What makes a fold's bits: the recipe without its per-fold fields, and the convolution
     library XLA uses on this CPU (docs/PERFORMANCE.md)."""
     fields = {k: v for k, v in dataclasses.asdict(recipe).items() if k not in _PER_FOLD}
-    return {"recipe": fields, "eigen_convolutions": eigen_convolutions_in_effect()}
+    return {"recipe": fields, **bits_record()}
 
 
 def check_recipe(out: Path, record: dict[str, Any]) -> None:
@@ -64,8 +64,7 @@ def check_recipe(out: Path, record: dict[str, Any]) -> None:
         free = {"eval_every", "keep", "checkpoint_every", "num_workers", "preset"}
         diff = sorted(k for k in set(old_fields) | set(new_fields) if k not in free | set(_PER_FOLD)
                       and old_fields.get(k) != new_fields.get(k))
-        if old.get("eigen_convolutions") != record["eigen_convolutions"]:
-            diff.append("eigen_convolutions")
+        diff += [k for k, v in record.items() if k != "recipe" and old.get(k) != v]
         if diff:
             raise ValueError(f"{path}: {out} holds folds of another recipe ({', '.join(diff)} differ); "
                              "give a new --out")

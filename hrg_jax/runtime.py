@@ -23,6 +23,7 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from hrg_jax.machine import eigen_convolutions_faster, fast_bfloat16
 
@@ -39,6 +40,18 @@ EIGEN_CONVOLUTIONS = "--xla_cpu_experimental_ynn_fusion_type=-LIBRARY_FUSION_TYP
 def eigen_convolutions_in_effect() -> bool:
     """Whether this process's XLA_FLAGS take XLA:CPU's convolutions away from YNNPACK (to Eigen)."""
     return "-LIBRARY_FUSION_TYPE_INDIVIDUAL_CONVOLUTION" in os.environ.get("XLA_FLAGS", "")
+
+
+def bits_record() -> dict[str, bool]:
+    """What besides a config changes a result's bits on this machine: the convolution library XLA
+    uses (docs/PERFORMANCE.md). Grids, cv folds and zoo cards keep it beside their results."""
+    return {"eigen_convolutions": eigen_convolutions_in_effect()}
+
+
+def bits_differ(record: dict[str, Any]) -> list[str]:
+    """The keys of bits_record() on which RECORD (a stored one; a missing key counts as different)
+    disagrees with this process."""
+    return [k for k, v in bits_record().items() if record.get(k) != v]
 
 
 def kernel_gradient_form() -> str:

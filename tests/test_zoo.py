@@ -16,7 +16,7 @@ from conftest import REPO_ROOT, SHARED_DATA
 from hrg_jax import models
 from hrg_jax import shipped
 from hrg_jax.machine import isa
-from hrg_jax.runtime import eigen_convolutions_in_effect
+from hrg_jax.runtime import bits_differ
 
 
 def _rel(path: Path) -> str:
@@ -83,7 +83,7 @@ def test_weights_npz_refuses_what_does_not_fit(tmp_path: Path) -> None:
 
 def _same_family(made: dict) -> bool:
     """The card's CPU family is this one: the same instruction sets and convolution library."""
-    return made["isa"] == isa() and made["eigen_convolutions"] == eigen_convolutions_in_effect()
+    return made["isa"] == isa() and not bits_differ(made)
 
 
 # Elsewhere a figure may move by the last bits of other convolution kernels: at most this share

@@ -42,10 +42,9 @@ def _commit() -> str:
 
 def _machine() -> dict[str, Any]:
     from hrg_jax.machine import machine, machine_line
-    from hrg_jax.runtime import eigen_convolutions_in_effect
+    from hrg_jax.runtime import bits_record
 
-    m = machine()
-    return {"cpu": machine_line(), "isa": m["isa"], "eigen_convolutions": eigen_convolutions_in_effect()}
+    return {"cpu": machine_line(), "isa": machine()["isa"], **bits_record()}
 
 
 def _write_card(name: str, info: dict[str, Any]) -> None:
