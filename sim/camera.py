@@ -72,8 +72,10 @@ def pixel_to_world(row: jax.Array, col: jax.Array, z: jax.Array, cam_pos: jax.Ar
 
 
 def plan_from_rect(rect: jax.Array, score: jax.Array, valid: jax.Array, depth: jax.Array,
-                   cam_pos: jax.Array, cam_mat: jax.Array, intr: hcam.CameraIntrinsics) -> C.Plan:
-    """Rectangle (row, col, angle, length_px, width_px) + depth -> world-frame grasp plan."""
+                   cam_pos: jax.Array, cam_mat: jax.Array, intr: hcam.CameraIntrinsics,
+                   grasp_height: str = "top") -> C.Plan:
+    """Rectangle (row, col, angle, length_px, width_px) + depth -> world-frame grasp plan, its
+    height by controller.grasp_height's rule from the top seen at the grasp centre."""
     row, col, angle, length = rect[0], rect[1], rect[2], rect[3]
     r = jnp.clip(row.astype(jnp.int32), 0, intr.height - 1)
     c = jnp.clip(col.astype(jnp.int32), 0, intr.width - 1)
@@ -84,7 +86,7 @@ def plan_from_rect(rect: jax.Array, score: jax.Array, valid: jax.Array, depth: j
     v = cam_mat @ jnp.stack([jnp.cos(angle), jnp.sin(angle), 0.0])
     psi = jnp.arctan2(v[1], v[0])
     opening = length * z / intr.fx
-    xyz = top.at[2].set(jnp.maximum(top[2] - C.GRASP_DEPTH, C.MIN_TCP_Z))
+    xyz = top.at[2].set(C.grasp_height(top[2], grasp_height))
     ok = valid & (z > 0) & jnp.all(jnp.isfinite(xyz))
     return C.Plan(xyz, psi, opening, jnp.where(ok, score, -1.0), ok)
 
@@ -106,11 +108,14 @@ def entropy_look(q: jax.Array, depth: jax.Array, cam_pos: jax.Array, cam_mat: ja
 def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int, body: int, *,
                        viewpoint: str = "follow", width_scale: float = hgrasp.WIDTH_SCALE,
                        min_distance: int = hgrasp.MIN_DISTANCE,
-                       threshold: float = hgrasp.THRESHOLD, level_depth: bool = False) -> Perception:
+                       threshold: float = hgrasp.THRESHOLD, level_depth: bool = False,
+                       grasp_height: str = "top") -> Perception:
     """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan;
-    ``level_depth`` as the model was trained (its model.json preprocess record)."""
+    ``level_depth`` as the model was trained (its model.json preprocess record); the grasp's
+    height by controller.grasp_height's ``grasp_height`` rule."""
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
+    C.grasp_height(jnp.zeros(()), grasp_height)  # an unknown rule fails here, not inside a trace
     min_distance = pcore.min_distance_for(intr.height, min_distance)  # the predictor's rule
     protocol = sim_protocol(intr.height, level_depth)
 
@@ -123,7 +128,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
         maps = {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
         dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
                            threshold=threshold, width_scale=width_scale)  # the predictor's decoder
-        p = plan_from_rect(dec.rects[0], dec.scores[0], dec.valid[0], depth, cam_pos, cam_mat, intr)
+        p = plan_from_rect(dec.rects[0], dec.scores[0], dec.valid[0], depth, cam_pos, cam_mat, intr, grasp_height)
         look = p.xyz[:2]
         if viewpoint == "entropy":
             look = entropy_look(maps["pos"], depth, cam_pos, cam_mat, intr)
@@ -131,5 +136,5 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
 
     key = (f"network {module!r} intr={intr} cam={cam} body={body} viewpoint={viewpoint} "
            f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}"
-           + (" level_depth" if level_depth else ""))
+           + (" level_depth" if level_depth else "") + ("" if grasp_height == "top" else f" grasp_height={grasp_height}"))
     return Perception(observe, plan, body, "network", key)

@@ -11,6 +11,8 @@ from sim import robot
 LIMITS = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
 MIN_TCP_Z = 0.015  # keep the pads (6 mm below the TCP) off the table
 GRASP_DEPTH = 0.02  # close this far below the object's top surface
+MAX_GRASP_DEPTH = 0.035  # "middle": at most this far below it (the palm ~4 cm above the TCP)
+GRASP_HEIGHTS = ("top", "middle")
 SAME_TARGET = 0.03  # m: predictions closer than this to the best one are the same target
 
 
@@ -86,6 +88,18 @@ def servo(cart: jax.Array, goal: jax.Array, max_xy: float, max_z: float,
     dz = jnp.clip(goal[2] - cart[2], -max_z, max_z)
     dpsi = jnp.clip(nearest_psi(goal[3], cart[3]) - cart[3], -max_psi, max_psi)
     return cart + jnp.concatenate([dxy, dz[None], dpsi[None]])
+
+
+def grasp_height(top_z: jax.Array, rule: str = "top") -> jax.Array:
+    """TCP height of a network's grasp whose view saw the object's top at world height TOP_Z
+    (the table top at z = 0). "top": GRASP_DEPTH below the top. "middle": half the top's height
+    below it, between GRASP_DEPTH and MAX_GRASP_DEPTH: round objects (spheres, lying capsules,
+    fruit) are widest at their middle, where the labeller's and the oracle's grasps sit; closed
+    2 cm below the top the fingers squeeze them out (docs/SIM_TASKS.md)."""
+    if rule not in GRASP_HEIGHTS:
+        raise ValueError(f"grasp height rule {rule!r}: choose from {GRASP_HEIGHTS}")
+    below = GRASP_DEPTH if rule == "top" else jnp.clip(top_z / 2, GRASP_DEPTH, MAX_GRASP_DEPTH)
+    return jnp.maximum(top_z - below, MIN_TCP_Z)
 
 
 def empty_plan(xyz: jax.Array, psi: jax.Array) -> Plan:

@@ -23,6 +23,7 @@ from typing import Any
 
 from hrg_jax.runtime import setup_cpu_jax
 from sim import tasks
+from sim.controller import GRASP_HEIGHTS
 from sim.stats import wilson_interval
 
 MODES = ("closed", "open", "oracle", "oracle-open")
@@ -49,6 +50,7 @@ class SweepConfig:
     move: float = 0.0
     drift: float = 0.0
     viewpoint: str = "follow"
+    grasp_height: str = "top"
     physics: str = "mjx"
     resolution: int = 64
     seed: int = 0
@@ -66,6 +68,8 @@ class SweepConfig:
             raise ValueError(f"SweepConfig.task {self.task!r}: choose from {tasks.names()}")
         if self.physics not in PHYSICS:
             raise ValueError(f"SweepConfig.physics {self.physics!r}: choose from {PHYSICS}")
+        if self.grasp_height not in GRASP_HEIGHTS:
+            raise ValueError(f"SweepConfig.grasp_height {self.grasp_height!r}: choose from {GRASP_HEIGHTS}")
 
 
 def parse_args(argv: list[str] | None = None) -> SweepConfig:
@@ -104,6 +108,10 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--drift", type=float,
                     help="objects slide at V m/s in a random direction during the descent (a conveyor)")
     ap.add_argument("--viewpoint", choices=("follow", "entropy"))
+    ap.add_argument("--grasp-height", choices=GRASP_HEIGHTS,
+                    help="closed/open: where the hand closes below the top the network's view saw "
+                         "(sim.controller.grasp_height): 'top' 2 cm below it; 'middle' half its height, "
+                         "2-3.5 cm (round objects)")
     ap.add_argument("--physics", choices=PHYSICS)
     ap.add_argument("--resolution", type=int, help="square depth image (pixels)")
     ap.add_argument("--seed", type=int)
@@ -216,7 +224,7 @@ def run(args: SweepConfig) -> dict[str, Any]:
         "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
         "physics_steps_per_s": n * cfg.attempts * cfg.episode_steps * cfg.substeps / run_s,
         "move": args.move, "drift": args.drift,
-        "mode": args.mode, "viewpoint": args.viewpoint, "physics": args.physics, "seed": args.seed,
+        "mode": args.mode, "viewpoint": args.viewpoint, "grasp_height": args.grasp_height, "physics": args.physics, "seed": args.seed,
         "objects": args.objects, "kinds": list(cfg.kinds), "grip_force_n": cfg.grip_force,
         "workspace_half": cfg.workspace_half, "start_height": args.start_height, "resolution": args.resolution,
         "episode_physics_steps": cfg.episode_steps * cfg.substeps,
@@ -295,7 +303,7 @@ def simulate(args: SweepConfig, cfg: Any, env_start: int) -> tuple[dict[str, Any
                              f"{spec['input_channels']} channels (input {spec.get('input')!r})")
         net = predictor.variables
         perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
-                                            int(bodies[0]), viewpoint=args.viewpoint,
+                                            int(bodies[0]), viewpoint=args.viewpoint, grasp_height=args.grasp_height,
                                             width_scale=float(spec.get("width_scale", 150.0)),
                                             level_depth=bool((spec.get("preprocess") or {}).get("level_depth")))
     open_loop = args.mode in ("open", "oracle-open")

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 from mujoco import mjx
 
 import hrg_jax.models as models
@@ -63,6 +64,24 @@ def test_plan_from_rect_round_trip() -> None:
     assert abs(float(plan.xyz[2]) - (centre[2] - C.GRASP_DEPTH)) < 1e-3
     assert abs(float(C.nearest_psi(plan.psi, jnp.float32(psi))) - psi) < 1e-3
     assert abs(float(plan.opening) - opening) < 1e-3 and bool(plan.valid)
+    # "middle": the same plan, closed at half the 5 cm top's height (2.5 cm below it)
+    mid = cam.plan_from_rect(rect, jnp.float32(0.9), jnp.bool_(True), depth, jnp.asarray(cam_pos),
+                             jnp.asarray(cam_rot), intr, "middle")
+    np.testing.assert_array_equal(np.asarray(mid.xyz[:2]), np.asarray(plan.xyz[:2]))
+    assert abs(float(mid.xyz[2]) - centre[2] / 2) < 1e-3
+
+
+def test_grasp_height_rules() -> None:
+    """'top': 2 cm below any top; 'middle': half the height, 2-3.5 cm below the top; both keep
+    the pads off the table; an unknown rule is refused before any trace."""
+    tops = jnp.array([0.015, 0.03, 0.066, 0.07, 0.24])
+    np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "top")),
+                               [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.046, 0.05, 0.22], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "middle")),
+                               [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.033, 0.035, 0.205], atol=1e-6)
+    with pytest.raises(ValueError, match="middle"):
+        cam.network_perception(models.get("hrgnet_tiny", input_channels=1), cam.intrinsics(SIZE), 0, 1,
+                               grasp_height="equator")
 
 
 def test_closed_loop_with_untrained_model_runs() -> None:
