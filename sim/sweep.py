@@ -23,11 +23,13 @@ from typing import Any
 
 from hrg_jax.runtime import setup_cpu_jax
 from sim import tasks
-from sim.controller import GRASP_HEIGHTS
 from sim.stats import wilson_interval
 
 MODES = ("closed", "open", "oracle", "oracle-open")
 PHYSICS = ("mjx", "native")
+# sim.controller.GRASP_HEIGHTS (not imported here: it computes with jax on import, and the XLA
+# flags and jax.distributed must come first)
+GRASP_HEIGHTS = ("top", "middle")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -79,6 +79,8 @@ def test_grasp_height_rules() -> None:
                                [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.046, 0.05, 0.22], atol=1e-6)
     np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "middle")),
                                [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.033, 0.035, 0.205], atol=1e-6)
+    from sim import sweep
+    assert sweep.GRASP_HEIGHTS == C.GRASP_HEIGHTS  # the command line's choices, kept jax-free there
     with pytest.raises(ValueError, match="middle"):
         cam.network_perception(models.get("hrgnet_tiny", input_channels=1), cam.intrinsics(SIZE), 0, 1,
                                grasp_height="equator")
