@@ -281,9 +281,11 @@ def check_routing(out: Path) -> None:
     path = out / "grid.json"
     if path.is_file():
         old = json.loads(path.read_text())
-        if bits_differ(old):
-            raise SystemExit(f"[ablate] {path}: its runs were made with eigen_convolutions={old.get('eigen_convolutions')}, "
-                             f"this process has {bits_record()['eigen_convolutions']} (the bits differ); give a new --out")
+        differ = bits_differ(old)
+        if differ:
+            raise SystemExit(f"[ablate] {path}: its runs were made with " + ", ".join(f"{k}={old.get(k)}" for k in differ)
+                             + f", this process has {', '.join(str(bits_record()[k]) for k in differ)} (the bits differ); "
+                             "give a new --out")
 
 
 def _identity(cfg: TrainConfig) -> str:
@@ -298,9 +300,10 @@ def finished_runs(grids: list[str]) -> dict[str, Path]:
     for grid in grids:
         record = Path(grid) / "grid.json"
         made = json.loads(record.read_text()) if record.is_file() else {}
-        if bits_differ(made):
-            print(f"[ablate] --reuse {grid}: made with eigen_convolutions={made.get('eigen_convolutions')}, not "
-                  f"{bits_record()['eigen_convolutions']}: its runs are not reused")
+        differ = bits_differ(made)
+        if differ:
+            print(f"[ablate] --reuse {grid}: made with " + ", ".join(f"{k}={made.get(k)}" for k in differ)
+                  + f", not {', '.join(str(bits_record()[k]) for k in differ)}: its runs are not reused")
             continue
         for config in sorted(Path(grid).glob("runs/*/config.json")):
             if (config.parent / "results.json").is_file():

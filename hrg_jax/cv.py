@@ -64,7 +64,7 @@ def check_recipe(out: Path, record: dict[str, Any]) -> None:
         free = {"eval_every", "keep", "checkpoint_every", "num_workers", "preset"}
         diff = sorted(k for k in set(old_fields) | set(new_fields) if k not in free | set(_PER_FOLD)
                       and old_fields.get(k) != new_fields.get(k))
-        diff += [k for k, v in record.items() if k != "recipe" and old.get(k) != v]
+        diff += [k for k in bits_record() if old.get(k) != record.get(k)]
         if diff:
             raise ValueError(f"{path}: {out} holds folds of another recipe ({', '.join(diff)} differ); "
                              "give a new --out")

@@ -3,8 +3,8 @@
 Both folders are one-grasp sweeps of the same envs (sim.sweep, the same --seed, --num-envs,
 --objects and objects; NET_DIR a network's --mode closed or open, ORACLE_DIR --mode oracle). Env i
 holds the same scene in both, so each failed network grasp is set beside the oracle's grasp of
-the same object, from what outcomes.csv records (the executed grasp, the lift, the fingers'
-final opening). Each failure gets the first cause that fits:
+the same object, from what outcomes.csv records (the executed grasp and the object's lift).
+Each failure gets the first cause that fits:
 
 - no grasp found: the network's plan never became valid;
 - dropped at the lift: the object rose at least LIFT_SEEN, then was lost (the grip held at
@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from hrg_jax.world.geometry import wrap_half_pi
 from sim.agree import read_outcomes
 
 LIFT_SEEN = 0.01  # m the object rose before it was lost
@@ -35,11 +36,6 @@ HEIGHT_TOL = 0.005  # m above the oracle's closing height
 ANGLE_TOL = np.radians(30.0)  # the rectangle metric's angle tolerance
 CAUSES = ("no grasp found", "dropped at the lift", "wrong point", "too high", "wrong angle",
           "missed, near the oracle's grasp")
-
-
-def _angle_gap(a: float, b: float) -> float:
-    """Gap between two opening directions, modulo a half turn (a parallel jaw is symmetric)."""
-    return abs((a - b + np.pi / 2) % np.pi - np.pi / 2)
 
 
 def cause(net: dict[str, str], oracle: dict[str, str]) -> str:
@@ -53,7 +49,7 @@ def cause(net: dict[str, str], oracle: dict[str, str]) -> str:
         return CAUSES[2]
     if float(net["grasp_z"]) - float(oracle["grasp_z"]) > HEIGHT_TOL:
         return CAUSES[3]
-    if _angle_gap(float(net["grasp_psi"]), float(oracle["grasp_psi"])) > ANGLE_TOL:
+    if abs(wrap_half_pi(float(net["grasp_psi"]) - float(oracle["grasp_psi"]))) > ANGLE_TOL:  # a jaw is symmetric
         return CAUSES[4]
     return CAUSES[5]
 
