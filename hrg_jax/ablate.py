@@ -29,7 +29,7 @@ from hrg_jax import models
 from hrg_jax.ablate_report import collapsed, write_curve, write_outputs
 from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
 from hrg_jax.evaluate import score_once
-from hrg_jax.runtime import bits_differ, bits_record, configure_xla, use_compile_cache
+from hrg_jax.runtime import bits_difference, bits_record, configure_xla, use_compile_cache
 from hrg_jax.train import train
 
 
@@ -281,11 +281,9 @@ def check_routing(out: Path) -> None:
     path = out / "grid.json"
     if path.is_file():
         old = json.loads(path.read_text())
-        differ = bits_differ(old)
+        differ = bits_difference(old)
         if differ:
-            raise SystemExit(f"[ablate] {path}: its runs were made with " + ", ".join(f"{k}={old.get(k)}" for k in differ)
-                             + f", this process has {', '.join(str(bits_record()[k]) for k in differ)} (the bits differ); "
-                             "give a new --out")
+            raise SystemExit(f"[ablate] {path}: its runs were made with {differ} (the bits differ); give a new --out")
 
 
 def _identity(cfg: TrainConfig) -> str:
@@ -300,10 +298,9 @@ def finished_runs(grids: list[str]) -> dict[str, Path]:
     for grid in grids:
         record = Path(grid) / "grid.json"
         made = json.loads(record.read_text()) if record.is_file() else {}
-        differ = bits_differ(made)
+        differ = bits_difference(made)
         if differ:
-            print(f"[ablate] --reuse {grid}: made with " + ", ".join(f"{k}={made.get(k)}" for k in differ)
-                  + f", not {', '.join(str(bits_record()[k]) for k in differ)}: its runs are not reused")
+            print(f"[ablate] --reuse {grid}: made with {differ}: its runs are not reused")
             continue
         for config in sorted(Path(grid).glob("runs/*/config.json")):
             if (config.parent / "results.json").is_file():

@@ -54,6 +54,12 @@ def bits_differ(record: dict[str, Any]) -> list[str]:
     return [k for k, v in bits_record().items() if record.get(k) != v]
 
 
+def bits_difference(record: dict[str, Any]) -> str:
+    """bits_differ(RECORD) in words ("" when none): "key=stored (this process: now)", each key."""
+    now = bits_record()
+    return ", ".join(f"{k}={record.get(k)} (this process: {now[k]})" for k in bits_differ(record))
+
+
 def kernel_gradient_form() -> str:
     """The convolutions' kernel-gradient form for this process (hrg_jax.models.conv_ops.kernel_gradients):
     "xla" (XLA's own for wide k x k convs, 2-4x faster there) under Eigen's convolutions, else

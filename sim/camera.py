@@ -115,8 +115,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
     height by controller.grasp_height's ``grasp_height`` rule."""
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
-    if grasp_height not in C.GRASP_HEIGHTS:  # here, not inside a trace
-        raise ValueError(f"grasp height rule {grasp_height!r}: choose from {C.GRASP_HEIGHTS}")
+    C.check_grasp_height(grasp_height)  # here, not inside a trace
     min_distance = pcore.min_distance_for(intr.height, min_distance)  # the predictor's rule
     protocol = sim_protocol(intr.height, level_depth)
 

@@ -90,14 +90,19 @@ def servo(cart: jax.Array, goal: jax.Array, max_xy: float, max_z: float,
     return cart + jnp.concatenate([dxy, dz[None], dpsi[None]])
 
 
+def check_grasp_height(rule: str) -> None:
+    """Refuse a grasp height rule that is not one of GRASP_HEIGHTS."""
+    if rule not in GRASP_HEIGHTS:
+        raise ValueError(f"grasp height rule {rule!r}: choose from {GRASP_HEIGHTS}")
+
+
 def grasp_height(top_z: jax.Array, rule: str = "top") -> jax.Array:
     """TCP height of a network's grasp whose view saw the object's top at world height TOP_Z
     (the table top at z = 0). "top": GRASP_DEPTH below the top. "middle": half the top's height
     below it, between GRASP_DEPTH and MAX_GRASP_DEPTH: round objects (spheres, lying capsules,
     fruit) are widest at their middle, where the labeller's and the oracle's grasps sit; closed
     2 cm below the top the fingers squeeze them out (docs/SIM_TASKS.md)."""
-    if rule not in GRASP_HEIGHTS:
-        raise ValueError(f"grasp height rule {rule!r}: choose from {GRASP_HEIGHTS}")
+    check_grasp_height(rule)
     below = GRASP_DEPTH if rule == "top" else jnp.clip(top_z / 2, GRASP_DEPTH, MAX_GRASP_DEPTH)
     return jnp.maximum(top_z - below, MIN_TCP_Z)
 
