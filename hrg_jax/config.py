@@ -11,6 +11,7 @@ from typing import Any
 from hrg_jax.data import registry
 from hrg_jax.data.registry import check_input_mode, resolve_split
 from hrg_jax.world.scene_config import kinds_from_spec
+from hrg_jax.tta import GROUPS as TTA_GROUPS
 
 # The built-in data that transfers to real depth images (docs/DATA.md, "Where Cornell transfer
 # is lost"): cameras tilted up to 70 deg (Cornell's ~55 well inside), lenses of 20-70 deg with
@@ -144,6 +145,10 @@ class TrainConfig:
     # carry the targets' signal instead of shrinking random maps: the ablation's narrow
     # baselines, docs/RESULTS.md)
     head_init: str = "torch"
+    # Test-time symmetry (hrg_jax.tta): the maps averaged over turned and mirrored copies of each
+    # image wherever the model is evaluated or used: none | mirror | rot4 | d4 (all 8);
+    # recorded in model.json, so evaluate.py and the predictor use it too
+    tta: str = "none"
     layer_fusion: bool = True
     seed: int = 0
     workdir: str = "workdir"
@@ -219,7 +224,7 @@ class TrainConfig:
         choices = {"dataset": registry.names(), "input": ("d", "rgb", "rgbd"),
                    "loss": ("mse", "smooth_l1"), "width_loss": ("all", "grasp"), "head_init": ("torch", "zero"),
                    "split": ("auto", "image", "object", "fixed", "cv"),
-                   "augment": ("quarter_zoom", "affine"),
+                   "augment": ("quarter_zoom", "affine"), "tta": tuple(TTA_GROUPS),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
                    "synthetic_rgb": ("auto", "gl", "raycast"), "lr_schedule": ("constant", "cosine"),
                    "synthetic_depth": ("noisy", "perfect"), "synthetic_mesh_scale": ("fit", "file")}

@@ -123,23 +123,34 @@ def summarise(rows: list[dict[str, Any]], record: dict[str, Any], command: str, 
     return summary
 
 
-def parse_decodings(items: list[str]) -> list[dict[str, float]]:
-    """``q_sigma=0,1,2 threshold=0,0.2`` -> every combination, as decode keyword arguments."""
-    axes: dict[str, list[float]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD]}
+def parse_decodings(items: list[str]) -> list[dict[str, Any]]:
+    """``q_sigma=0,1,2 threshold=0,0.2 tta=none,d4`` -> every combination, as decode settings
+    (``tta``: the test-time symmetry group of hrg_jax.tta the network's maps are averaged over)."""
+    from hrg_jax.tta import GROUPS
+
+    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "tta": ["none"]}
     for item in items:
         name, sep, values = item.partition("=")
         if not sep or name not in axes:
-            raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,... or threshold=V,V,...")
+            raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,..., threshold=V,V,... or tta=G,G,...")
+        if name == "tta":
+            bad = [v for v in values.split(",") if v not in GROUPS]
+            if bad:
+                raise SystemExit(f"--decodings {item!r}: tta groups are {', '.join(GROUPS)}")
+            axes[name] = values.split(",")
+            continue
         try:
             axes[name] = [float(v) for v in values.split(",")]
         except ValueError:
             raise SystemExit(f"--decodings {item!r}: the values must be numbers")
-    return [{"q_sigma": q, "threshold": t} for q in axes["q_sigma"] for t in axes["threshold"]]
+    return [{"q_sigma": q, "threshold": t, "tta": g} for g in axes["tta"] for q in axes["q_sigma"]
+            for t in axes["threshold"]]
 
 
-def score_decodings(workdir: Path, decodings: list[dict[str, float]]) -> list[dict[str, Any]]:
+def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Top-1 of one fold's final model on its validation fold under each decoding: the network
-    runs once, every decoding reads the same maps (the exact metric, as evaluate.py)."""
+    runs once per test-time symmetry group, every decoding of a group reads the same maps (the
+    exact metric, as evaluate.py)."""
     import jax
     import numpy as np
 
@@ -151,47 +162,52 @@ def score_decodings(workdir: Path, decodings: list[dict[str, float]]) -> list[di
     from hrg_jax.eval_pass import eval_batches
     from hrg_jax.losses import MAPS
     from hrg_jax.placement import Placement
+    from hrg_jax.tta import symmetric_forward
 
     spec, module, variables, _ = load_model(workdir)
     cfg = load_config(workdir)
-    loader = make_split_loader(cfg, workdir, "val", cfg.batch_size)
-    forward = jax.jit(lambda v, x: module.apply(v, x, train=False))
-    maps, grasps, valid = [], [], []
-    for _, count, dev in eval_batches(loader, Placement.create(1), cfg.batch_size):
-        out = forward(variables, dev["image"])
-        maps.append({k: np.asarray(out[k])[:count] for k in MAPS})
-        grasps.append(np.asarray(dev["grasps"])[:count])
-        valid.append(np.asarray(dev["grasps_valid"])[:count])
-    maps = {k: np.concatenate([m[k] for m in maps]) for k in MAPS}
-    grasps, valid = np.concatenate(grasps), np.concatenate(valid)
     width_scale = float(spec.get("width_scale", cfg.width_scale))
     rows = []
-    for d in decodings:
-        score = jax.jit(lambda m, g, gv, d=d: grasp_correct(
-            *decode_batch(m, max_grasps=1, width_scale=width_scale, **d)[:2], g, gv))
-        correct = np.asarray(score(maps, grasps, valid))
-        rows.append({**d, "fold": cfg.fold, "correct": int(correct.sum()), "n_images": len(correct)})
+    for group in dict.fromkeys(d["tta"] for d in decodings):
+        loader = make_split_loader(cfg, workdir, "val", cfg.batch_size)
+        forward = jax.jit(lambda v, x, g=group: symmetric_forward(lambda y: module.apply(v, y, train=False), x, g))
+        maps, grasps, valid = [], [], []
+        for _, count, dev in eval_batches(loader, Placement.create(1), cfg.batch_size):
+            out = forward(variables, dev["image"])
+            maps.append({k: np.asarray(out[k])[:count] for k in MAPS})
+            grasps.append(np.asarray(dev["grasps"])[:count])
+            valid.append(np.asarray(dev["grasps_valid"])[:count])
+        maps = {k: np.concatenate([m[k] for m in maps]) for k in MAPS}
+        grasps, valid = np.concatenate(grasps), np.concatenate(valid)
+        for d in (d for d in decodings if d["tta"] == group):
+            knobs = {"q_sigma": d["q_sigma"], "threshold": d["threshold"]}
+            score = jax.jit(lambda m, g, gv, knobs=knobs: grasp_correct(
+                *decode_batch(m, max_grasps=1, width_scale=width_scale, **knobs)[:2], g, gv))
+            correct = np.asarray(score(maps, grasps, valid))
+            rows.append({**d, "fold": cfg.fold, "correct": int(correct.sum()), "n_images": len(correct)})
     return rows
 
 
 def write_decodings(rows: list[dict[str, Any]], command: str, out: Path) -> None:
     """decode.md / decode.json: top-1 of each decoding, per fold and as mean ± std over folds."""
-    by: dict[tuple[float, float], list[dict[str, Any]]] = {}
+    by: dict[tuple[str, float, float], list[dict[str, Any]]] = {}
     for r in rows:
-        by.setdefault((r["q_sigma"], r["threshold"]), []).append(r)
+        by.setdefault((r.get("tta", "none"), r["q_sigma"], r["threshold"]), []).append(r)
     folds = sorted({r["fold"] for r in rows})
-    lines = ["| Q, angle smoothing (sigma, input px) | threshold | " + " | ".join(f"fold {k}" for k in folds)
-             + " | mean ± std |", "|---:|---:|" + "---:|" * (len(folds) + 1)]
-    for (q, t), rs in sorted(by.items()):
+    lines = ["| test-time symmetry | Q, angle smoothing (sigma, input px) | threshold | "
+             + " | ".join(f"fold {k}" for k in folds) + " | mean ± std |", "|---|---:|---:|" + "---:|" * (len(folds) + 1)]
+    for (g, q, t), rs in sorted(by.items(), key=lambda kv: (kv[0][0] != "none", kv[0])):
         accs = [r["correct"] / r["n_images"] for r in sorted(rs, key=lambda r: r["fold"])]
         std = statistics.stdev(accs) if len(accs) > 1 else 0.0
-        lines.append(f"| {q:g} | {t:g} | " + " | ".join(f"{100 * a:.1f}%" for a in accs)
+        lines.append(f"| {g} | {q:g} | {t:g} | " + " | ".join(f"{100 * a:.1f}%" for a in accs)
                      + f" | {100 * statistics.fmean(accs):.1f} ± {100 * std:.1f}% |")
     (out / "decode.json").write_text(json.dumps({"command": command, "rows": rows}, indent=2) + "\n")
     (out / "decode.md").write_text(f"# Decoding on the cv folds\n\n`{command}`\n\n" + "\n".join(lines)
                                    + "\n\nTop-1 of each fold's final model on its validation fold, the network "
-                                   "run once and its maps decoded each way (the default: sigma "
-                                   f"{Q_SIGMA:g}, threshold {THRESHOLD:g}).\n")
+                                   "run once per test-time symmetry group (hrg_jax.tta: none, the image alone; "
+                                   "mirror, rot4, d4: the maps averaged over mirrored and turned copies) and its "
+                                   f"maps decoded each way (the default: none, sigma {Q_SIGMA:g}, threshold "
+                                   f"{THRESHOLD:g}).\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -205,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "e.g. --real cornell=../shared/data/cornell_samples (full frames)")
     ap.add_argument("--decodings", nargs="+", default=None, metavar="NAME=V,V",
                     help="after the folds, score each fold's maps under every combination of decodings, e.g. "
-                         "q_sigma=0,1,2,3 threshold=0,0.2: DIR/decode.md")
+                         "q_sigma=0,1,2,3 threshold=0,0.2 tta=none,d4: DIR/decode.md")
     ap.add_argument("--quiet", action="store_true")
     return ap
 

@@ -12,17 +12,19 @@ from hrg_jax.grasp import WIDTH_SCALE, decode_batch
 from hrg_jax.losses import MAPS, maps_loss
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.placement import Placement, pad
+from hrg_jax.tta import symmetric_forward
 
 TRAIN_KEYS = ("image",) + MAPS
 EVAL_KEYS = TRAIN_KEYS + ("grasps", "grasps_valid")
 
 
 def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDTH_SCALE,
-                   width_loss: str = "all") -> Callable:
-    """The pure evaluation step: losses and per-image top-1 / top-n correctness."""
+                   width_loss: str = "all", tta: str = "none") -> Callable:
+    """The pure evaluation step: losses and per-image top-1 / top-n correctness (``tta``: the
+    test-time symmetry group the maps are averaged over, hrg_jax.tta)."""
 
     def step(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
-        out = module.apply(variables, batch["image"], train=False)
+        out = symmetric_forward(lambda x: module.apply(variables, x, train=False), batch["image"], tta)
         dec = decode_batch(out, max_grasps=top_n, width_scale=width_scale)
         gt, gv = batch["grasps"], batch["grasps_valid"]
         top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)

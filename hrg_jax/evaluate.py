@@ -32,13 +32,15 @@ from hrg_jax.pipeline import make_split_loader, write_bad_log
 from hrg_jax.placement import Placement
 from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, enable_onednn, resolve_precision, \
     use_compile_cache
+from hrg_jax.tta import GROUPS as TTA_GROUPS, symmetric_forward
 
 
-def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE) -> Any:
-    """Jitted `(variables, images) -> (outputs, decoded)` in evaluation mode."""
+def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE, tta: str = "none") -> Any:
+    """Jitted `(variables, images) -> (outputs, decoded)` in evaluation mode, the maps averaged
+    over the test-time symmetry group ``tta`` (hrg_jax.tta)."""
 
     def predict(variables: Any, images: jax.Array) -> tuple[dict[str, jax.Array], Any]:
-        out = module.apply(variables, images, train=False)
+        out = symmetric_forward(lambda x: module.apply(variables, x, train=False), images, tta)
         return out, decode_batch(out, max_grasps=top_n, width_scale=width_scale)
 
     return jax.jit(predict)
@@ -58,11 +60,11 @@ def ms_per_image(predict: Any, variables: Any, shape: tuple[int, ...], repeats: 
 
 def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size: int,
              keep_examples: int = 0, width_scale: float = WIDTH_SCALE, failures: bool = False,
-             keep_misses: int = 0) -> dict[str, Any]:
+             keep_misses: int = 0, tta: str = "none") -> dict[str, Any]:
     """Accuracy over a loader; optionally keeps the first examples for figures (and the first
     ``keep_misses`` wrong ones, for a montage), and with ``failures`` one row per image of why
     its top-1 grasp failed (hrg_jax.failures)."""
-    predict = make_predict(module, top_n, width_scale)
+    predict = make_predict(module, top_n, width_scale, tta)
     placement = Placement.create(1)
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
     top1, topn, n, empty = 0, 0, 0, 0
@@ -105,10 +107,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     module, variables = models.inference_model(spec, module, variables, precision, cfg.image_size)
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
     width_scale = float(spec.get("width_scale", WIDTH_SCALE))  # the model's own width normalisation
+    tta = args.tta or spec.get("tta", "none")  # the model's own test-time symmetry unless overridden
     res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures,
-                   width_scale=width_scale, failures=args.failures or bool(args.montage), keep_misses=args.montage)
+                   width_scale=width_scale, failures=args.failures or bool(args.montage), keep_misses=args.montage,
+                   tta=tta)
     channels = int(spec["input_channels"])
-    ms = ms_per_image(make_predict(module, args.top_n, width_scale), variables, (cfg.image_size, cfg.image_size, channels))
+    ms = ms_per_image(make_predict(module, args.top_n, width_scale, tta), variables,
+                      (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or _default_out(args.path))
     out_dir.mkdir(parents=True, exist_ok=True)
     bad = write_bad_log(out_dir, loader)
@@ -117,7 +122,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
         "n_images": res["n_images"], "no_grasp_rate": res["no_grasp_rate"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
         "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
-        "precision": precision, "precision_reason": precision_reason,
+        "precision": precision, "precision_reason": precision_reason, "tta": tta,
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
         "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
         "crop_size": protocol_crop_size(cfg.dataset, cfg.image_size, cfg.crop_size or None),
@@ -272,6 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
                     help="network compute dtype; auto: bfloat16 where the CPU has AMX or AVX512-BF16, else "
                          "float32 (docs/PERFORMANCE.md)")
+    ap.add_argument("--tta", choices=tuple(TTA_GROUPS), default=None,
+                    help="test-time symmetry: the maps averaged over turned and mirrored copies of each image "
+                         "(none, mirror, rot4, d4: all 8; default: the model's own, model.json)")
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")

@@ -285,7 +285,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     step_fn = jax.jit(make_train_step(module, tx, cfg.loss, cfg.width_loss, kernel_gradient_form()), donate_argnums=0,
                       in_shardings=(placement.replicated, placement.batch),
                       out_shardings=(placement.replicated, placement.replicated))
-    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss),  # replicated out: every process reads it
+    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss, cfg.tta),  # replicated out: every process reads it
                       in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
     history: list[float] = list(meta["history"])
     step = int(meta["step"])
@@ -434,7 +434,7 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, prepr
                 overrides=cfg.model_kwargs(), width_scale=cfg.width_scale,
                 extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
                        "init_from": cfg.init_from, "train_samples": train_samples,
-                       "image_size": cfg.image_size, "crop": cfg.crop,
+                       "image_size": cfg.image_size, "crop": cfg.crop, "tta": cfg.tta,
                        "preprocess": preprocess})
 
 

@@ -62,18 +62,22 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
     assert again["accuracy"] == summary["accuracy"]
     assert "mean ± std" in (tmp_path / "out" / "cv.md").read_text()
     # Decodings scored on the same folds: the default one gives evaluate.py's figure exactly.
-    cv.main(argv + ["--decodings", "q_sigma=0,2", "threshold=0,0.2"])
-    rows = json.loads((tmp_path / "out" / "decode.json").read_text())["rows"]
-    assert len(rows) == 2 * 4 and {(r["q_sigma"], r["threshold"]) for r in rows} == {
-        (0.0, 0.0), (0.0, 0.2), (2.0, 0.0), (2.0, 0.2)}
+    cv.main(argv + ["--decodings", "q_sigma=0,2", "threshold=0,0.2", "tta=none,d4"])
+    both = json.loads((tmp_path / "out" / "decode.json").read_text())["rows"]
+    assert len(both) == 2 * 4 * 2 and {r["tta"] for r in both} == {"none", "d4"}
+    rows = [r for r in both if r["tta"] == "none"]
+    assert {(r["q_sigma"], r["threshold"]) for r in rows} == {(0.0, 0.0), (0.0, 0.2), (2.0, 0.0), (2.0, 0.2)}
     for r in summary["folds"]:
         default = next(d for d in rows if d["fold"] == r["fold"] and (d["q_sigma"], d["threshold"]) == (2.0, 0.2))
         assert default["correct"] == round(r["accuracy"] * r["n_images"]) and default["n_images"] == r["n_images"]
         # threshold 0 always answers: never fewer correct than a threshold that may answer nothing
         loose = next(d for d in rows if d["fold"] == r["fold"] and (d["q_sigma"], d["threshold"]) == (2.0, 0.0))
         assert loose["n_images"] == r["n_images"] and loose["correct"] >= default["correct"]
-    assert "| 2 | 0.2 |" in (tmp_path / "out" / "decode.md").read_text()
+    assert "| none | 2 | 0.2 |" in (tmp_path / "out" / "decode.md").read_text()
+    assert "| d4 | 2 | 0.2 |" in (tmp_path / "out" / "decode.md").read_text()
     with pytest.raises(SystemExit, match="q_sigma=V"):
         cv.main(argv + ["--decodings", "sigma=1"])
+    with pytest.raises(SystemExit, match="tta groups are none, mirror, rot4, d4"):
+        cv.main(argv + ["--decodings", "tta=d8"])
     with pytest.raises(SystemExit, match="--fold is set per fold"):
         cv.main(argv + ["--fold", "2"])

@@ -20,6 +20,7 @@ from hrg_jax.loading import load_model
 from hrg_jax.runtime import enable_onednn, resolve_precision
 from hrg_jax.predict import core, exported
 from hrg_jax.predict.exported import Grasp
+from hrg_jax.tta import check_group, symmetric_forward
 
 log = logging.getLogger("hrg_jax.predict")
 
@@ -60,6 +61,8 @@ class GraspPredictor:
         self.frame_windows = bool(frame_windows)
         self._by_shape: dict[tuple[int, int], GraspPredictor] = {}
         self.width_scale = float(spec.get("width_scale", hgrasp.WIDTH_SCALE))
+        self.tta = str(spec.get("tta", "none"))  # the model's test-time symmetry (hrg_jax.tta)
+        check_group(self.tta)
         self._run = jax.jit(self._arrays_fn, static_argnames=("top_k", "with_maps"))
 
     @classmethod
@@ -129,7 +132,7 @@ class GraspPredictor:
 
     def _arrays_fn(self, variables: Any, depth: jax.Array, rgb: jax.Array | None, intr: jax.Array, *,
                    top_k: int, with_maps: bool = False) -> dict[str, jax.Array]:
-        apply = lambda v, x: self.module.apply(v, x, train=False)
+        apply = lambda v, x: symmetric_forward(lambda y: self.module.apply(v, y, train=False), x, self.tta)
         return core.image_to_grasps(apply, variables, depth, rgb, intr, self.protocol, top_k=top_k,
                                     threshold=self.threshold, min_distance=self.min_distance,
                                     width_scale=self.width_scale, with_maps=with_maps)
@@ -201,7 +204,7 @@ class GraspPredictor:
                 "top_k": int(top_k), "needs_rgb": needs_rgb, "input": self.protocol.input,
                 "model": self.spec["model"], "outputs": list(exported.OUTPUTS),
                 "calling_convention_version": exp.calling_convention_version,
-                "platforms": list(exp.platforms), "threshold": self.threshold, "width_scale": self.width_scale,
+                "platforms": list(exp.platforms), "threshold": self.threshold, "width_scale": self.width_scale, "tta": self.tta,
                 "preprocess": {"image_size": self.protocol.image_size, "crop_size": self.protocol.crop_size,
                                "dataset": self.protocol.dataset, "level_depth": self.protocol.level}}
         (directory / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
