@@ -218,6 +218,7 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
             workdir = same
             cfg = dataclasses.replace(cfg, workdir=str(same))
         results = workdir / "results.json"
+        check_same_run(workdir, cfg)
         val_flags = ("--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
         if not results.is_file():
             if not quiet:
@@ -284,6 +285,25 @@ def check_routing(out: Path) -> None:
         differ = bits_difference(old)
         if differ:
             raise SystemExit(f"[ablate] {path}: its runs were made with {differ} (the bits differ); give a new --out")
+
+
+# Fields that change neither a run's bits nor its score
+_FREE_FIELDS = ("workdir", "eval_every", "keep", "checkpoint_every", "num_workers", "preset")
+
+
+def check_same_run(workdir: Path, cfg: TrainConfig) -> None:
+    """Refuse a run folder that holds a run of another config (an arm of the grid changed since,
+    e.g. its heads' start or learning rate): its results would be counted as this config's."""
+    path = workdir / "config.json"
+    if not path.is_file():
+        return
+    old = {**dataclasses.asdict(TrainConfig()), **json.loads(path.read_text())}
+    new = dataclasses.asdict(cfg)
+    differ = sorted(k for k in set(old) | set(new) if k not in _FREE_FIELDS and old.get(k) != new.get(k))
+    if differ:
+        raise SystemExit(f"[ablate] {path}: this run was made with another config ("
+                         + ", ".join(f"{k} {old.get(k)!r}, now {new.get(k)!r}" for k in differ)
+                         + "); give a new --out, or remove the run's folder to train it again")
 
 
 def _identity(cfg: TrainConfig) -> str:

@@ -55,6 +55,12 @@ def test_two_arm_grid_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.
     ablate.main(_args(out, data))
     assert seen == ["fcn"]
 
+    # The same OUT after the budget changed: the finished runs are another config's, refused
+    # instead of counted as this one's.
+    monkeypatch.setattr(ablate, "train", lambda cfg, **kw: pytest.fail("trained into a folder of another config"))
+    with pytest.raises(SystemExit, match="another config \\(lr .*, now 0.000123\\)"):
+        ablate.main(_args(out, data) + ["--lr", "1.23e-4"])
+
 
 def test_presets_are_fair_grids() -> None:
     cpu = ablate.PRESETS["cpu"]
