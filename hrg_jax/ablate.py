@@ -125,12 +125,16 @@ _CORNELL_RGB = dict(
 # or zero) that trained it better on the fixed split's held-out blocks, which no cv fold holds
 # (docs/RESULTS.md: zero for every arm with BatchNorm, where random heads left the narrow U-Net
 # and FCN with flat or wrong maps at some seeds; random for GG-CNN, whose angle maps stayed at
-# zero from a zero start).
+# zero from a zero start). GG-CNN, the one arm without BatchNorm, also warms its learning rate up
+# over the first 10% of its steps: from PyTorch's random heads it once flattened its maps in the
+# first epoch and never left them (seed 1, fold 3); chosen the same way, on the fixed split at
+# seeds 0-2 (docs/RESULTS.md).
 _CORNELL_RGB_PAPER = dict(_CORNELL_RGB, epochs=10, eval_every=10)
-_PAPER_HEAD_INIT = {"FCN": "zero", "FCN+residual": "zero", "U-Net": "zero", "GR-ConvNet": "zero",
-                    "GG-CNN": "torch", "HRG-Net": "zero", "HRG-Net (no fusion)": "zero"}
-_REAL_ARMS_PAPER = [dataclasses.replace(a, config={**a.config, "head_init": _PAPER_HEAD_INIT[a.label]})
-                    for a in _REAL_ARMS]
+_PAPER_ARM_CONFIG = {"FCN": {"head_init": "zero"}, "FCN+residual": {"head_init": "zero"},
+                     "U-Net": {"head_init": "zero"}, "GR-ConvNet": {"head_init": "zero"},
+                     "GG-CNN": {"head_init": "torch", "lr_warmup": 0.1}, "HRG-Net": {"head_init": "zero"},
+                     "HRG-Net (no fusion)": {"head_init": "zero"}}
+_REAL_ARMS_PAPER = [dataclasses.replace(a, config={**a.config, **_PAPER_ARM_CONFIG[a.label]}) for a in _REAL_ARMS]
 
 # What the built-in data buys on real images: W18-small on 25, 100, 250 and all real training
 # crops, from scratch and from one run on built-in RGB scenes, each with the budget above.
@@ -251,6 +255,7 @@ def run_grid(spec: GridSpec, out: Path, quiet: bool = False) -> list[dict[str, A
                      "no_grasp_rate": r["no_grasp_rate"], "collapsed": collapsed(r),
                      "ms_per_image": r["ms_per_image"], "epochs": cfg.epochs, "step": r["checkpoint_step"],
                      "params": _params(cfg), "multiply_adds": macs[key], "head_init": cfg.head_init,
+                     "lr_warmup": cfg.lr_warmup,
                      "train_s": _train_time(workdir),
                      "train_images": cfg.train_images, "n_train": n_train,
                      "pretrained": bool(cfg.init_from),
@@ -420,8 +425,9 @@ def spec_from_args(args: argparse.Namespace) -> GridSpec:
             spec.base[name] = getattr(args, name)
             if spec.pretrain is not None and name not in ("dataset", "data_dir"):
                 spec.pretrain[name] = getattr(args, name)  # the same budget for the pretraining run
-    if args.head_init is not None:  # one start for every arm, over the preset's per-arm choice
-        spec.arms = [dataclasses.replace(a, config={k: v for k, v in a.config.items() if k != "head_init"})
+    given = [k for k in ("head_init", "lr_warmup") if getattr(args, k) is not None]
+    if given:  # one start for every arm, over the preset's per-arm choice
+        spec.arms = [dataclasses.replace(a, config={k: v for k, v in a.config.items() if k not in given})
                      for a in spec.arms]
     if args.synthetic_meshes:  # the grid's first arm with the meshes added: one change against it
         first = spec.arms[0]

@@ -143,6 +143,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                "std": statistics.stdev(acc) if len(acc) > 1 else 0.0, "min": min(acc), "max": max(acc),
                "params": rs[0]["params"], "multiply_adds": rs[0].get("multiply_adds"),
                "head_init": rs[0].get("head_init", "torch"),
+               "lr_warmup": float(rs[0].get("lr_warmup") or 0.0),
                "train_min": statistics.fmean(walls) / 60 if walls else None,
                # a fold grid: each fold's validation images once (one seed's runs)
                "n_images": sum(r["n_images"] for r in rs if r.get("fold", "") != "" and r["seed"] == rs[0]["seed"])
@@ -179,7 +180,8 @@ def write_outputs(rows: list[dict[str, Any]], base: dict[str, Any], real_sets: d
         fell = ", ".join(s["collapsed"]) or "–"
         macs = f"{s['multiply_adds'] / 1e6:,.0f} M" if s.get("multiply_adds") else "–"
         wall = f"{s['train_min']:.1f}" if s.get("train_min") else "–"
-        head = f"{s['arm']} | {s['input']} | {s['params']:,} | {macs} | {s['head_init']}"
+        start = s["head_init"] + (f", warm-up {100 * s['lr_warmup']:.0f}%" if s.get("lr_warmup") else "")
+        head = f"{s['arm']} | {s['input']} | {s['params']:,} | {macs} | {start}"
         if not s["n"]:  # every run collapsed: nothing to average
             lines.append(f"| {head} | – (every run collapsed) | – | – | 0 | {fell} | {wall} |" + " – |" * len(real))
             continue
@@ -199,7 +201,8 @@ def write_outputs(rows: list[dict[str, Any]], base: dict[str, Any], real_sets: d
     text = ("# Ablation results\n\n" + "\n".join(lines) + "\n\n"
             f"Top-1 accuracy of the final model (no best-epoch selection) on {where}, exact rectangle metric; "
             f"multiply-adds of one forward pass at the runs' input size; heads' start: the head kernels' "
-            f"initialisation (torch: PyTorch's random one; zero). Budget shared by every run: {budget}. "
+            f"initialisation (torch: PyTorch's random one; zero), and an arm's own learning-rate warm-up (the "
+            f"share of its steps over which the rate rises from 0). Budget shared by every run: {budget}. "
             + (f"**Collapsed** (no grasp above the threshold on at least {100 * COLLAPSED_NO_GRASP:.0f}% of the "
                f"held-out images; left out of the means and the pairs): {', '.join(fallen)}." if fallen
                else "No run collapsed.")

@@ -129,6 +129,12 @@ def test_cornell_rgb_presets_are_fair() -> None:
     one = ablate.spec_from_args(ablate.build_parser().parse_args(
         ["--preset", "cornell_rgb_ablation", "--out", "o", "--head-init", "torch"]))
     assert {c.head_init for _, c in ablate.run_configs(_with_data(one), Path("o"))} == {"torch"}
+    # GG-CNN alone warms its learning rate up; --lr-warmup gives every arm the same
+    warm = {a.label: c.lr_warmup for a, c in runs}
+    assert warm["GG-CNN"] == 0.1 and {v for k, v in warm.items() if k != "GG-CNN"} == {0.0}
+    same = ablate.spec_from_args(ablate.build_parser().parse_args(
+        ["--preset", "cornell_rgb_ablation", "--out", "o", "--lr-warmup", "0"]))
+    assert {c.lr_warmup for _, c in ablate.run_configs(_with_data(same), Path("o"))} == {0.0}
     old = ablate.run_configs(_with_data(ablate.PRESETS["cornell_rgb_ablation_6ep"]), Path("out"))
     assert {(c.epochs, c.split, c.head_init) for _, c in old} == {(6, "auto", "torch")} and len(old) == 21
     fixed = ablate.spec_from_args(ablate.build_parser().parse_args(
