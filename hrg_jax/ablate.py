@@ -162,9 +162,9 @@ PRESETS: dict[str, GridSpec] = {
         synthetic_num=1200, synthetic_size=96, synthetic_rgb="raycast", **SIM2REAL_DATA, level_depth=True,
         eval_every=10)),
     # The paper's ablation on real images: 7 arms, each on the 5 cv folds of the Cornell crops
-    # (give --data-dir; the fixed held-out blocks stay unseen) at one seed, paired by fold; more
-    # seeds with --seeds 0 1 (the finished runs are kept).
-    "cornell_rgb_ablation": GridSpec(_REAL_ARMS_PAPER, ["rgb"], [0], dict(_CORNELL_RGB_PAPER), folds=[0, 1, 2, 3, 4]),
+    # (give --data-dir; the fixed held-out blocks stay unseen) at 2 seeds, paired by (seed, fold):
+    # 10 units; --seeds changes them (the finished runs are kept).
+    "cornell_rgb_ablation": GridSpec(_REAL_ARMS_PAPER, ["rgb"], [0, 1], dict(_CORNELL_RGB_PAPER), folds=[0, 1, 2, 3, 4]),
     # The first grid (2026-12-17): 6 epochs, PyTorch's random heads, 3 seeds on the fixed split.
     "cornell_rgb_ablation_6ep": GridSpec(_REAL_ARMS, ["rgb"], [0, 1, 2], dict(_CORNELL_RGB)),
     # The learning curve: 8 arms x 2 seeds and the pretraining run, with --reuse of the
