@@ -27,7 +27,7 @@ from typing import Any
 
 from hrg_jax import models
 from hrg_jax.ablate_report import collapsed, write_curve, write_outputs
-from hrg_jax.config import PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig
+from hrg_jax.config import FREE_FIELDS, PRESETS as TRAIN_PRESETS, SIM2REAL_DATA, TrainConfig, config_difference
 from hrg_jax.evaluate import score_once
 from hrg_jax.runtime import bits_difference, bits_record, configure_xla, use_compile_cache
 from hrg_jax.train import train
@@ -292,19 +292,14 @@ def check_routing(out: Path) -> None:
             raise SystemExit(f"[ablate] {path}: its runs were made with {differ} (the bits differ); give a new --out")
 
 
-# Fields that change neither a run's bits nor its score
-_FREE_FIELDS = ("workdir", "eval_every", "keep", "checkpoint_every", "num_workers", "preset")
-
-
 def check_same_run(workdir: Path, cfg: TrainConfig) -> None:
     """Refuse a run folder that holds a run of another config (an arm of the grid changed since,
     e.g. its heads' start or learning rate): its results would be counted as this config's."""
     path = workdir / "config.json"
     if not path.is_file():
         return
-    old = {**dataclasses.asdict(TrainConfig()), **json.loads(path.read_text())}
-    new = dataclasses.asdict(cfg)
-    differ = sorted(k for k in set(old) | set(new) if k not in _FREE_FIELDS and old.get(k) != new.get(k))
+    old, new = {**dataclasses.asdict(TrainConfig()), **json.loads(path.read_text())}, dataclasses.asdict(cfg)
+    differ = config_difference(old, new, FREE_FIELDS | {"workdir"})
     if differ:
         raise SystemExit(f"[ablate] {path}: this run was made with another config ("
                          + ", ".join(f"{k} {old.get(k)!r}, now {new.get(k)!r}" for k in differ)

@@ -329,6 +329,18 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     return TrainConfig(**values).validate()
 
 
+# Fields that change neither a run's bits nor its score
+FREE_FIELDS = frozenset({"eval_every", "keep", "checkpoint_every", "num_workers", "preset"})
+
+
+def config_difference(old: dict[str, Any], new: dict[str, Any], free: frozenset[str] = FREE_FIELDS) -> list[str]:
+    """The TrainConfig fields two saved configs differ in (missing fields: the defaults, so a
+    config saved before a field existed reads as its default), ``free`` ones left out."""
+    defaults = dataclasses.asdict(TrainConfig())
+    a, b = {**defaults, **old}, {**defaults, **new}
+    return sorted(k for k in set(a) | set(b) if k not in free and a.get(k) != b.get(k))
+
+
 def load_config(workdir: str | Path) -> TrainConfig:
     """The config saved in a workdir."""
     path = Path(workdir) / "config.json"

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hrg_jax.config import TrainConfig, parse_args as parse_train_args
+from hrg_jax.config import FREE_FIELDS, TrainConfig, config_difference, parse_args as parse_train_args
 from hrg_jax.data import registry
 from hrg_jax.evaluate import score_once
 from hrg_jax.grasp import Q_SIGMA, THRESHOLD
@@ -59,11 +59,7 @@ def check_recipe(out: Path, record: dict[str, Any]) -> None:
     path = out / "recipe.json"
     if path.is_file():
         old = json.loads(path.read_text())
-        old_fields = {**dataclasses.asdict(TrainConfig()), **old["recipe"]}
-        new_fields = {**dataclasses.asdict(TrainConfig()), **record["recipe"]}
-        free = {"eval_every", "keep", "checkpoint_every", "num_workers", "preset"}
-        diff = sorted(k for k in set(old_fields) | set(new_fields) if k not in free | set(_PER_FOLD)
-                      and old_fields.get(k) != new_fields.get(k))
+        diff = config_difference(old["recipe"], record["recipe"], FREE_FIELDS | set(_PER_FOLD))
         diff += [k for k in bits_record() if old.get(k) != record.get(k)]
         if diff:
             raise ValueError(f"{path}: {out} holds folds of another recipe ({', '.join(diff)} differ); "
