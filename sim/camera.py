@@ -17,6 +17,7 @@ from mujoco import mjx
 from hrg_jax.world import camera as hcam
 from hrg_jax import grasp as hgrasp
 from hrg_jax.predict import core as pcore
+from hrg_jax.tta import check_group, symmetric_forward
 from sim import controller as C
 from sim import robot
 from sim.perception import Perception
@@ -109,13 +110,15 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
                        viewpoint: str = "follow", width_scale: float = hgrasp.WIDTH_SCALE,
                        min_distance: int = hgrasp.MIN_DISTANCE,
                        threshold: float = hgrasp.THRESHOLD, level_depth: bool = False,
-                       grasp_height: str = "top") -> Perception:
+                       grasp_height: str = "top", tta: str = "none") -> Perception:
     """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan;
-    ``level_depth`` as the model was trained (its model.json preprocess record); the grasp's
-    height by controller.grasp_height's ``grasp_height`` rule."""
+    ``level_depth`` and ``tta`` (hrg_jax.tta's symmetry group the maps are averaged over) as the
+    model was trained (its model.json records); the grasp's height by controller.grasp_height's
+    ``grasp_height`` rule."""
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
     C.check_grasp_height(grasp_height)  # here, not inside a trace
+    check_group(tta)
     min_distance = pcore.min_distance_for(intr.height, min_distance)  # the predictor's rule
     protocol = sim_protocol(intr.height, level_depth)
 
@@ -124,7 +127,8 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
 
     def plan(obs: tuple, params: Any, net_vars: Any) -> tuple[C.Plan, jax.Array]:
         depth, cam_pos, cam_mat = obs
-        out = module.apply(net_vars, network_input(depth, level_depth)[None], train=False)
+        out = symmetric_forward(lambda x: module.apply(net_vars, x, train=False),
+                                network_input(depth, level_depth)[None], tta)
         maps = {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
         dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
                            threshold=threshold, width_scale=width_scale)  # the predictor's decoder
@@ -136,5 +140,6 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
 
     key = (f"network {module!r} intr={intr} cam={cam} body={body} viewpoint={viewpoint} "
            f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}"
-           + (" level_depth" if level_depth else "") + ("" if grasp_height == "top" else f" grasp_height={grasp_height}"))
+           + (" level_depth" if level_depth else "") + ("" if grasp_height == "top" else f" grasp_height={grasp_height}")
+           + ("" if tta == "none" else f" tta={tta}"))
     return Perception(observe, plan, body, "network", key)

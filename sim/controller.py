@@ -12,7 +12,8 @@ LIMITS = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
 MIN_TCP_Z = 0.015  # keep the pads (6 mm below the TCP) off the table
 GRASP_DEPTH = 0.02  # close this far below the object's top surface
 MAX_GRASP_DEPTH = 0.035  # "middle": at most this far below it (the palm ~4 cm above the TCP)
-GRASP_HEIGHTS = ("top", "middle")
+SHORT_OBJECT = 0.07  # m: "adaptive" closes at the middle of objects whose seen top is lower
+GRASP_HEIGHTS = ("top", "middle", "adaptive")
 SAME_TARGET = 0.03  # m: predictions closer than this to the best one are the same target
 
 
@@ -101,9 +102,17 @@ def grasp_height(top_z: jax.Array, rule: str = "top") -> jax.Array:
     (the table top at z = 0). "top": GRASP_DEPTH below the top. "middle": half the top's height
     below it, between GRASP_DEPTH and MAX_GRASP_DEPTH: round objects (spheres, lying capsules,
     fruit) are widest at their middle, where the labeller's and the oracle's grasps sit; closed
-    2 cm below the top the fingers squeeze them out (docs/SIM_TASKS.md)."""
+    2 cm below the top the fingers squeeze them out (docs/SIM_TASKS.md). "adaptive": "middle"
+    below a top of SHORT_OBJECT, "top" above it (tall bottles and boxes lost grasps 3.5 cm below
+    their top)."""
     check_grasp_height(rule)
-    below = GRASP_DEPTH if rule == "top" else jnp.clip(top_z / 2, GRASP_DEPTH, MAX_GRASP_DEPTH)
+    middle = jnp.clip(top_z / 2, GRASP_DEPTH, MAX_GRASP_DEPTH)
+    if rule == "top":
+        below = GRASP_DEPTH
+    elif rule == "middle":
+        below = middle
+    else:
+        below = jnp.where(top_z < SHORT_OBJECT, middle, GRASP_DEPTH)
     return jnp.maximum(top_z - below, MIN_TCP_Z)
 
 

@@ -186,14 +186,15 @@ def _jitted(cfg: E.SimConfig, perception: Perception) -> tuple[Any, ...]:
 
 def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: np.ndarray,
                perception: Perception, net: Any = None, *, intr: Any = None,
-               open_loop: bool = False, on_step: Any = None) -> dict[str, np.ndarray]:
+               open_loop: bool = False, on_step: Any = None, on_view: Any = None) -> dict[str, np.ndarray]:
     """The episode of sim.rollout.make_episode (the task cfg.task, sim.tasks) with C physics;
     returns the same outcome dict. on_step(batch, ctrl), if given, is called after every
-    control step (used by sim.render)."""
+    control step (used by sim.render); on_view(obs, plan) after every viewpoint's prediction
+    with the batch's observation and plans (used by sim.views)."""
     batch = NativeBatch(cfg, mj, params, q_start)
 
     def attempt(a: int, moving: np.ndarray) -> tuple[C.CtrlState, jax.Array]:
-        return _attempt(batch, cfg, params, q_start, perception, net, intr, open_loop, a, moving, on_step)
+        return _attempt(batch, cfg, params, q_start, perception, net, intr, open_loop, a, moving, on_step, on_view)
 
     try:
         return tasks.get(cfg.task).native_episode(batch, cfg, q_start, attempt)
@@ -203,7 +204,7 @@ def run_native(cfg: E.SimConfig, mj: mujoco.MjModel, params: E.Params, q_start: 
 
 def _attempt(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np.ndarray, perception: Perception,
              net: Any, intr: Any, open_loop: bool, a: int, moving: np.ndarray,
-             on_step: Any) -> tuple[C.CtrlState, jax.Array]:
+             on_step: Any, on_view: Any = None) -> tuple[C.CtrlState, jax.Array]:
     """One attempt of every env of the batch (sim.rollout.make_attempt): (ctrl, q_cmd)."""
     plan_b, merge_b, approach_b, phase_b, init_b, sched_b, delta_b = _jitted(cfg, perception)
     n = len(batch.models)
@@ -214,7 +215,10 @@ def _attempt(batch: NativeBatch, cfg: E.SimConfig, params: E.Params, q_start: np
     move_t, move_d = params.move_t[:, a], params.move_d[:, a]
 
     def perceive(ctrl: C.CtrlState, look: jax.Array) -> tuple[C.CtrlState, jax.Array]:
-        plan, look_new = plan_b(batch.observe(perception, intr), params, net)
+        obs = batch.observe(perception, intr)
+        plan, look_new = plan_b(obs, params, net)
+        if on_view is not None:
+            on_view(obs, plan)
         return merge_b(ctrl, plan), jnp.where(plan.valid[:, None], look_new, look)
 
     opened = np.full(n, robot.FINGER_MAX)

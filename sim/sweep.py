@@ -29,7 +29,7 @@ MODES = ("closed", "open", "oracle", "oracle-open")
 PHYSICS = ("mjx", "native")
 # sim.controller.GRASP_HEIGHTS (not imported here: it computes with jax on import, and the XLA
 # flags and jax.distributed must come first)
-GRASP_HEIGHTS = ("top", "middle")
+GRASP_HEIGHTS = ("top", "middle", "adaptive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +40,7 @@ class SweepConfig:
     num_envs: int = 16
     objects: int = 1
     kinds: str = "box"
+    half_height: tuple[float, float] | None = None  # None: sim.env.SimConfig's range
     objects_dir: str | None = None
     grip_force: float | None = None
     workspace_half: float = 0.12
@@ -70,6 +71,8 @@ class SweepConfig:
             raise ValueError(f"SweepConfig.task {self.task!r}: choose from {tasks.names()}")
         if self.physics not in PHYSICS:
             raise ValueError(f"SweepConfig.physics {self.physics!r}: choose from {PHYSICS}")
+        if self.half_height is not None and not 0 < self.half_height[0] <= self.half_height[1]:
+            raise ValueError(f"SweepConfig.half_height {self.half_height}: want 0 < LO <= HI (m)")
         if self.grasp_height not in GRASP_HEIGHTS:
             raise ValueError(f"SweepConfig.grasp_height {self.grasp_height!r}: choose from {GRASP_HEIGHTS}")
 
@@ -83,6 +86,10 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--kinds",
                     help="object kind of each slot, comma-separated and cycled over the slots "
                          "(box, sphere, capsule_lying, capsule_standing, L, T, U)")
+    ap.add_argument("--half-height", type=metre_range, metavar="LO,HI",
+                    help="with --kinds: half heights of the flat-topped kinds (box, L, T, U), "
+                         "uniform in [LO, HI] m (default 0.02,0.035: 4-7 cm tall; 0.08,0.12: as tall as "
+                         "YCB's bottles and boxes)")
     ap.add_argument("--objects-dir",
                     help="a folder of mesh objects (object folders with a URDF, as YCB, or OBJ/STL/PLY files, "
                          "in metres) instead of --kinds: the object list is swept over the slots, one group "
@@ -113,7 +120,7 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--grasp-height", choices=GRASP_HEIGHTS,
                     help="closed/open: where the hand closes below the top the network's view saw "
                          "(sim.controller.grasp_height): 'top' 2 cm below it; 'middle' half its height, "
-                         "2-3.5 cm (round objects)")
+                         "2-3.5 cm (round objects); 'adaptive' the middle below a 7 cm top, else 2 cm below it")
     ap.add_argument("--physics", choices=PHYSICS)
     ap.add_argument("--resolution", type=int, help="square depth image (pixels)")
     ap.add_argument("--seed", type=int)
@@ -129,6 +136,17 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
                                       "report env-by-env agreement of the outcomes, overall and per object")
     ap.add_argument("--out")
     return SweepConfig(**vars(ap.parse_args(argv)))
+
+
+def metre_range(text: str) -> tuple[float, float]:
+    """--half-height "0.08,0.12" -> (0.08, 0.12)."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: want LO,HI in metres, e.g. 0.08,0.12") from None
 
 
 def parse_kinds(text: str) -> tuple[str, ...]:
@@ -166,8 +184,11 @@ def sweep_configs(args: SweepConfig) -> list[Any]:
     common = dict(num_objects=args.objects, start_height=args.start_height, task=args.task, attempts=attempts,
                   max_failures=args.max_failures, grip_force=grip_force(args), workspace_half=args.workspace_half)
     try:
+        if args.objects_dir and args.half_height is not None:
+            raise ValueError("--half-height sizes the built-in kinds; mesh objects keep their own size")
         if not args.objects_dir:
-            return [E.SimConfig(kinds=parse_kinds(args.kinds), **common)]
+            sizes = {} if args.half_height is None else {"half_z": tuple(args.half_height)}
+            return [E.SimConfig(kinds=parse_kinds(args.kinds), **sizes, **common)]
         from hrg_jax.world import meshes
         from hrg_jax.world.scene_config import SceneConfig
 
@@ -233,6 +254,8 @@ def run(args: SweepConfig) -> dict[str, Any]:
         "devices": jax.device_count() if args.physics == "mjx" else 1, "processes": nproc, "chunk": infos[0]["chunk"],
         "checkpoint": args.checkpoint, "model": spec,
     }
+    if not args.objects_dir:
+        summary["half_height"] = list(cfg.half_z)
     if args.objects_dir:
         summary |= {"objects_dir": args.objects_dir, "groups": objects, "envs_per_group": args.num_envs}
         summary |= object_summary(out, env_objects, task, cfg)
@@ -256,6 +279,32 @@ def run(args: SweepConfig) -> dict[str, Any]:
     return summary
 
 
+def make_perception(args: SweepConfig, mj: Any, bodies: Any, intr: Any) -> tuple[Any, Any, dict]:
+    """The sweep's perception of --mode on model mj: (perception, network variables or None,
+    the model's model.json record or {}); the oracle's for the oracle modes, else --checkpoint's
+    network with the record's preprocessing and test-time symmetry."""
+    from sim import camera as cam
+    from sim.perception import oracle_perception
+
+    if args.mode.startswith("oracle"):
+        return oracle_perception(bodies), None, {}
+    if not args.checkpoint:
+        raise SystemExit(f"--mode {args.mode} needs --checkpoint DIR (an exported model)")
+    import hrg_jax.models as models
+
+    predictor = models.load(args.checkpoint)
+    spec = predictor.spec
+    if spec["input_channels"] != 1:
+        raise SystemExit(f"{args.checkpoint}: the simulator renders depth only; the model expects "
+                         f"{spec['input_channels']} channels (input {spec.get('input')!r})")
+    perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
+                                        int(bodies[0]), viewpoint=args.viewpoint, grasp_height=args.grasp_height,
+                                        width_scale=float(spec.get("width_scale", 150.0)),
+                                        tta=str(spec.get("tta", "none")),
+                                        level_depth=bool((spec.get("preprocess") or {}).get("level_depth")))
+    return perception, predictor.variables, spec
+
+
 def simulate(args: SweepConfig, cfg: Any, env_start: int) -> tuple[dict[str, Any], dict[str, Any], dict]:
     """Envs env_start..env_start+num_envs-1 of one compiled group (cfg): (outcomes, info, model spec);
     info holds the timings and what --render re-runs (perception, network, intrinsics, model, start pose)."""
@@ -268,7 +317,6 @@ def simulate(args: SweepConfig, cfg: Any, env_start: int) -> tuple[dict[str, Any
     from sim import controller as C
     from sim import env as E
     from sim import rollout as R
-    from sim.perception import oracle_perception
 
     motion = {"move": args.move, "drift": args.drift}
     if args.physics == "mjx" and any(k.startswith("capsule") for k in cfg.kinds):
@@ -290,24 +338,7 @@ def simulate(args: SweepConfig, cfg: Any, env_start: int) -> tuple[dict[str, Any
     n_pad = -(-args.num_envs // chunk) * chunk
     q0 = C.start_pose(cfg.start_height)
     intr = cam.intrinsics(args.resolution)
-    net, spec = None, {}
-    if args.mode.startswith("oracle"):
-        perception = oracle_perception(bodies)
-    else:
-        if not args.checkpoint:
-            raise SystemExit(f"--mode {args.mode} needs --checkpoint DIR (an exported model)")
-        import hrg_jax.models as models
-
-        predictor = models.load(args.checkpoint)
-        spec = predictor.spec
-        if spec["input_channels"] != 1:
-            raise SystemExit(f"{args.checkpoint}: the simulator renders depth only; the model expects "
-                             f"{spec['input_channels']} channels (input {spec.get('input')!r})")
-        net = predictor.variables
-        perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
-                                            int(bodies[0]), viewpoint=args.viewpoint, grasp_height=args.grasp_height,
-                                            width_scale=float(spec.get("width_scale", 150.0)),
-                                            level_depth=bool((spec.get("preprocess") or {}).get("level_depth")))
+    perception, net, spec = make_perception(args, mj, bodies, intr)
     open_loop = args.mode in ("open", "oracle-open")
     if args.physics == "mjx":
         m = mjx.put_model(mj, device=jax.local_devices()[0])  # not jax.devices()[0]: another process's

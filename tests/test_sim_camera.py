@@ -72,13 +72,17 @@ def test_plan_from_rect_round_trip() -> None:
 
 
 def test_grasp_height_rules() -> None:
-    """'top': 2 cm below any top; 'middle': half the height, 2-3.5 cm below the top; both keep
+    """'top': 2 cm below any top; 'middle': half the height, 2-3.5 cm below the top; 'adaptive'
+    the middle of tops below SHORT_OBJECT, else 'top'; all keep
     the pads off the table; an unknown rule is refused before any trace."""
     tops = jnp.array([0.015, 0.03, 0.066, 0.07, 0.24])
     np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "top")),
                                [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.046, 0.05, 0.22], atol=1e-6)
     np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "middle")),
                                [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.033, 0.035, 0.205], atol=1e-6)
+    # "adaptive": the middle below a 7 cm top (6.6 cm: 3.3 cm below), 2 cm below from 7 cm up
+    np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "adaptive")),
+                               [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.033, 0.05, 0.22], atol=1e-6)
     from sim import sweep
     assert sweep.GRASP_HEIGHTS == C.GRASP_HEIGHTS  # the command line's choices, kept jax-free there
     with pytest.raises(ValueError, match="middle"):
@@ -110,3 +114,24 @@ def test_closed_loop_with_untrained_model_runs() -> None:
     obs = (jnp.full((SIZE, SIZE), 0.5), jnp.asarray(d.cam_xpos[0]), jnp.asarray(d.cam_xmat[0].reshape(3, 3)))
     plan, look = jax.jit(ent.plan)(obs, None, variables)
     assert look.shape == (2,) and np.all(np.isfinite(np.asarray(look)))
+
+
+def test_network_perception_averages_the_models_symmetry_group() -> None:
+    """tta (model.json's test-time symmetry) reaches the simulator's network: a d4 plan runs
+    under jit, differs from the plain one on a real view, and keys its own exported program; an
+    unknown group is refused before any trace."""
+    m, d, _ = _scene()
+    intr = cam.intrinsics(SIZE)
+    cid = m.camera(cam.CAMERA).id
+    module = models.get("hrgnet_tiny", input_channels=1)
+    variables = module.init(jax.random.key(1), jnp.zeros((1, SIZE, SIZE, 1)), train=False)
+    obs = (jnp.asarray(cam.depth_native(m, d, cid, intr)), jnp.asarray(d.cam_xpos[cid]),
+           jnp.asarray(d.cam_xmat[cid].reshape(3, 3)))
+    # threshold -1: the untrained heads give Q maps just below 0
+    plain, d4 = (cam.network_perception(module, intr, cid, 0, threshold=-1.0, tta=g) for g in ("none", "d4"))
+    assert plain.key != d4.key and "tta=d4" in d4.key
+    p0, _ = jax.jit(plain.plan)(obs, None, variables)
+    p1, _ = jax.jit(d4.plan)(obs, None, variables)
+    assert np.all(np.isfinite(np.asarray(p1.xyz))) and float(p0.quality) != float(p1.quality)
+    with pytest.raises(ValueError, match="d8"):
+        cam.network_perception(module, intr, cid, 0, tta="d8")

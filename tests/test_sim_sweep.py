@@ -8,6 +8,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import hrg_jax.models as models
 from sim import camera as cam
@@ -34,6 +35,24 @@ def test_native_oracle_sweep_writes_outputs(tmp_path: Path) -> None:
     assert summary["num_envs"] == 2 and s["success_rate"] == 1.0
     rows = list(csv.DictReader(open(tmp_path / "outcomes.csv")))
     assert len(rows) == 2 and rows[0]["success"] == "1"
+
+
+def test_half_height_sizes_the_built_in_kinds(tmp_path: Path) -> None:
+    """--half-height LO,HI reaches the scenes (a 16-24 cm box stands in every env; by default
+    4-7 cm); a malformed range and one given with mesh objects are refused."""
+    args = sweep.parse_args(["--half-height", "0.08,0.12", "--num-envs", "2"])
+    assert args.half_height == (0.08, 0.12)
+    cfg, = sweep.sweep_configs(args)
+    heights = [objs[0].height for objs in E.env_scenes(0, 4, cfg)]
+    assert all(0.16 <= h <= 0.24 for h in heights), heights
+    assert all(o[0].height <= 0.07 for o in E.env_scenes(0, 4, sweep.sweep_configs(sweep.parse_args([]))[0]))
+    for bad in (["--half-height", "0.1"], ["--half-height", "a,b"]):
+        with pytest.raises(SystemExit):
+            sweep.parse_args(bad)
+    with pytest.raises(ValueError, match="LO <= HI"):
+        sweep.SweepConfig(half_height=(0.1, 0.05))
+    with pytest.raises(SystemExit, match="--half-height"):
+        sweep.sweep_configs(sweep.parse_args(["--half-height", "0.08,0.12", "--objects-dir", "x"]))
 
 
 def test_native_network_closed_and_open_loop_run() -> None:
