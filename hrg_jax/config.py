@@ -88,6 +88,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lr_schedule": "cosine",
         "weight_decay": 1e-4,
         "augment": "affine",
+        # the maps averaged over the 8 turns and mirrors of each image (hrg_jax.tta): chosen on
+        # the 5 cv folds, 787 against 774 of 869 crops (docs/RESULTS.md "Test-time symmetry")
+        "tta": "d4",
         "eval_every": 5,
     },
     # Built-in RGB scenes framed like the Cornell crops, for a start of the real-RGB recipes

@@ -190,6 +190,22 @@ def test_cli_single_and_folder(ggcnn_dir: Path, tmp_path: Path) -> None:
                   "--out", str(tmp_path / "x.json")])
 
 
+def test_cli_tta_overrides_the_models_symmetry(ggcnn_dir: Path, tmp_path: Path) -> None:
+    """--tta d4 runs the network on the 8 turned and mirrored copies instead of the model's own
+    none: the predictor loaded with tta="d4" gives the same grasps, the plain one others."""
+    depth = _shared("jacquard_samples", OBJ) / f"0_{OBJ}_perfect_depth.tiff"
+    argv = [str(ggcnn_dir), "--depth", str(depth), "--top-k", "1"]
+    d4 = cli_main(argv + ["--tta", "d4", "--out", str(tmp_path / "d4.json")])["images"][0]["grasps"][0]
+    plain = cli_main(argv + ["--out", str(tmp_path / "p.json")])["images"][0]["grasps"][0]
+    assert d4["quality"] != plain["quality"]
+    pred = GraspPredictor.load(ggcnn_dir, tta="d4")
+    assert pred.tta == "d4" and pred.with_window(None).tta == "d4"
+    top = pred(read_depth(str(depth)), top_k=1)[0]
+    assert abs(top.quality - d4["quality"]) < 1e-4
+    with pytest.raises(SystemExit):
+        cli_main(argv + ["--tta", "d8", "--out", str(tmp_path / "x.json")])
+
+
 @pytest.fixture(scope="module")
 def tiny_rgbd(tmp_path_factory: pytest.TempPathFactory) -> GraspPredictor:
     """A random GG-CNN for RGB-D input at 32 px (bad-input checks happen before any compile)."""

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from hrg_jax.runtime import configure_xla, use_compile_cache
+from hrg_jax.tta import GROUPS as TTA_GROUPS
 
 
 log = logging.getLogger("hrg_jax.predict")
@@ -108,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--top-k", type=int, default=5)
     ap.add_argument("--threshold", type=float, default=None, help="minimum smoothed quality (default 0.2)")
     ap.add_argument("--image-size", type=int, default=None, help="override the model's recorded input size")
+    ap.add_argument("--tta", choices=TTA_GROUPS, default=None,
+                    help="test-time symmetry (hrg_jax.tta; default: the model's own, model.json): none runs the "
+                         "network once an image, d4 eight times")
     ap.add_argument("--crop-size", type=int, default=None,
                     help="override the recorded window (source px; 0 = the whole image's shorter side)")
     ap.add_argument("--match-scale", action="store_true",
@@ -164,6 +168,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ap.error(f"--top-k must be >= 1, got {args.top_k}")
     intr = parse_intrinsics(args.intrinsics)
     kw = {} if args.threshold is None else {"threshold": args.threshold}
+    if args.tta is not None:
+        kw["tta"] = args.tta
     rgbs = list_inputs(args.rgb, args.rgb_pattern) if args.rgb else []
     depths = list_inputs(args.depth, args.pattern) if args.depth else [None] * len(rgbs)
     rgbs = rgbs or [None] * len(depths)
@@ -181,7 +187,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     entry = program = None
     if keep:
         settings = {"shape": list(first_shape), "image_size": args.image_size, "crop_size": args.crop_size,
-                    "precision": precision, "threshold": args.threshold, "top_k": int(args.top_k)}
+                    "precision": precision, "threshold": args.threshold, "top_k": int(args.top_k), "tta": args.tta}
         entry = root / programs.key(args.model, args.checkpoint, settings)
         program = programs.load(entry)
     pred = None

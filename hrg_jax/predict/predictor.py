@@ -53,15 +53,17 @@ class GraspPredictor:
 
     def __init__(self, module: Any, variables: Any, spec: dict[str, Any], protocol: core.Protocol, *,
                  threshold: float = hgrasp.THRESHOLD, min_distance: int | None = None,
-                 frame_windows: bool = True) -> None:
+                 frame_windows: bool = True, tta: str | None = None) -> None:
         self.module, self.variables, self.spec, self.protocol = module, variables, dict(spec), protocol
+        if tta is not None:  # instead of the model's own (model.json)
+            self.spec["tta"] = tta
         self.threshold, self.min_distance = float(threshold), min_distance
         # frames of the training images' camera get their recorded window (``for_shape``) unless
         # a window was chosen by hand
         self.frame_windows = bool(frame_windows)
         self._by_shape: dict[tuple[int, int], GraspPredictor] = {}
         self.width_scale = float(spec.get("width_scale", hgrasp.WIDTH_SCALE))
-        self.tta = str(spec.get("tta", "none"))  # the model's test-time symmetry (hrg_jax.tta)
+        self.tta = str(self.spec.get("tta", "none"))  # the model's test-time symmetry (hrg_jax.tta)
         check_group(self.tta)
         self._run = jax.jit(self._arrays_fn, static_argnames=("top_k", "with_maps"))
 
