@@ -72,6 +72,28 @@ def pixel_to_world(row: jax.Array, col: jax.Array, z: jax.Array, cam_pos: jax.Ar
     return cam_pos + cam_mat @ jnp.stack([x, y, -z])
 
 
+def top_is_round(row: jax.Array, col: jax.Array, angle: jax.Array, depth: jax.Array, cam_pos: jax.Array,
+                 cam_mat: jax.Array, intr: hcam.CameraIntrinsics) -> jax.Array:
+    """Whether the surface seen at pixel (row, col) curves down along the opening direction
+    ``angle`` at least as a sphere of controller.ROUND_RADIUS: the second difference of its
+    height over points about ROUND_PROBE (m) to either side (whole pixels), wherever the centre
+    sits on the dome; a step of more than ROUND_MAX_STEP to either side is an edge, not a curve
+    (a box grasped by its edge), and a flat top has none."""
+    def seen(r: jax.Array, c: jax.Array) -> jax.Array:
+        ri = jnp.clip(jnp.round(r).astype(jnp.int32), 0, intr.height - 1)
+        ci = jnp.clip(jnp.round(c).astype(jnp.int32), 0, intr.width - 1)
+        return pixel_to_world(ri.astype(jnp.float32), ci.astype(jnp.float32), depth[ri, ci], cam_pos, cam_mat, intr)
+
+    centre = seen(row, col)
+    k = jnp.maximum(C.ROUND_PROBE * intr.fx / jnp.maximum(cam_pos[2] - centre[2], 1e-6), 1.0)  # px
+    # CONTRACTS: the opening on the image is (d_row, d_col) = (-sin a, cos a)
+    sides = [seen(row - s * k * jnp.sin(angle), col + s * k * jnp.cos(angle)) for s in (-1.0, 1.0)]
+    d2 = sum(jnp.sum((p[:2] - centre[:2]) ** 2) for p in sides) / 2
+    bend = sides[0][2] + sides[1][2] - 2 * centre[2]  # a sphere of radius R: about -d2 / R
+    smooth = jnp.all(jnp.abs(jnp.stack([p[2] for p in sides]) - centre[2]) <= C.ROUND_MAX_STEP)
+    return smooth & (bend <= -d2 / C.ROUND_RADIUS)
+
+
 def plan_from_rect(rect: jax.Array, score: jax.Array, valid: jax.Array, depth: jax.Array,
                    cam_pos: jax.Array, cam_mat: jax.Array, intr: hcam.CameraIntrinsics,
                    grasp_height: str = "top") -> C.Plan:
@@ -87,7 +109,8 @@ def plan_from_rect(rect: jax.Array, score: jax.Array, valid: jax.Array, depth: j
     v = cam_mat @ jnp.stack([jnp.cos(angle), jnp.sin(angle), 0.0])
     psi = jnp.arctan2(v[1], v[0])
     opening = length * z / intr.fx
-    xyz = top.at[2].set(C.grasp_height(top[2], grasp_height))
+    rounded = top_is_round(row, col, angle, depth, cam_pos, cam_mat, intr) if grasp_height == "round" else False
+    xyz = top.at[2].set(C.grasp_height(top[2], grasp_height, rounded))
     ok = valid & (z > 0) & jnp.all(jnp.isfinite(xyz))
     return C.Plan(xyz, psi, opening, jnp.where(ok, score, -1.0), ok)
 

@@ -12,8 +12,13 @@ LIMITS = jnp.asarray(robot.JOINT_LIMITS, jnp.float32)
 MIN_TCP_Z = 0.015  # keep the pads (6 mm below the TCP) off the table
 GRASP_DEPTH = 0.02  # close this far below the object's top surface
 MAX_GRASP_DEPTH = 0.035  # "middle": at most this far below it (the palm ~4 cm above the TCP)
-SHORT_OBJECT = 0.07  # m: "adaptive" closes at the middle of objects whose seen top is lower
-GRASP_HEIGHTS = ("top", "middle", "adaptive")
+# "round": the seen top curves down along the opening at least as a sphere of ROUND_RADIUS,
+# probed about ROUND_PROBE to either side of the grasp centre; a step larger than ROUND_MAX_STEP
+# there is an edge (sim.camera.top_is_round)
+ROUND_RADIUS = 0.04
+ROUND_PROBE = 0.008
+ROUND_MAX_STEP = 0.012
+GRASP_HEIGHTS = ("top", "middle", "round")
 SAME_TARGET = 0.03  # m: predictions closer than this to the best one are the same target
 
 
@@ -97,14 +102,14 @@ def check_grasp_height(rule: str) -> None:
         raise ValueError(f"grasp height rule {rule!r}: choose from {GRASP_HEIGHTS}")
 
 
-def grasp_height(top_z: jax.Array, rule: str = "top") -> jax.Array:
+def grasp_height(top_z: jax.Array, rule: str = "top", rounded: jax.Array | bool = False) -> jax.Array:
     """TCP height of a network's grasp whose view saw the object's top at world height TOP_Z
     (the table top at z = 0). "top": GRASP_DEPTH below the top. "middle": half the top's height
     below it, between GRASP_DEPTH and MAX_GRASP_DEPTH: round objects (spheres, lying capsules,
     fruit) are widest at their middle, where the labeller's and the oracle's grasps sit; closed
-    2 cm below the top the fingers squeeze them out (docs/SIM_TASKS.md). "adaptive": "middle"
-    below a top of SHORT_OBJECT, "top" above it (tall bottles and boxes lost grasps 3.5 cm below
-    their top)."""
+    2 cm below the top the fingers squeeze them out (docs/SIM_TASKS.md). "round": "middle" where
+    the seen top is ``rounded`` (sim.camera.top_is_round), "top" on a flat one (tall flat-topped
+    boxes lost grasps closed deeper)."""
     check_grasp_height(rule)
     middle = jnp.clip(top_z / 2, GRASP_DEPTH, MAX_GRASP_DEPTH)
     if rule == "top":
@@ -112,7 +117,7 @@ def grasp_height(top_z: jax.Array, rule: str = "top") -> jax.Array:
     elif rule == "middle":
         below = middle
     else:
-        below = jnp.where(top_z < SHORT_OBJECT, middle, GRASP_DEPTH)
+        below = jnp.where(rounded, middle, GRASP_DEPTH)
     return jnp.maximum(top_z - below, MIN_TCP_Z)
 
 

@@ -29,7 +29,8 @@ MODES = ("closed", "open", "oracle", "oracle-open")
 PHYSICS = ("mjx", "native")
 # sim.controller.GRASP_HEIGHTS (not imported here: it computes with jax on import, and the XLA
 # flags and jax.distributed must come first)
-GRASP_HEIGHTS = ("top", "middle", "adaptive")
+GRASP_HEIGHTS = ("top", "middle", "round")
+SIZE_FIELDS = {"half_height": "half_z", "half_size": "half_xy"}  # SweepConfig's -> sim.env.SimConfig's
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +42,7 @@ class SweepConfig:
     objects: int = 1
     kinds: str = "box"
     half_height: tuple[float, float] | None = None  # None: sim.env.SimConfig's range
+    half_size: tuple[float, float] | None = None  # None: sim.env.SimConfig's range
     objects_dir: str | None = None
     grip_force: float | None = None
     workspace_half: float = 0.12
@@ -53,7 +55,7 @@ class SweepConfig:
     move: float = 0.0
     drift: float = 0.0
     viewpoint: str = "follow"
-    grasp_height: str = "top"
+    grasp_height: str = "round"  # chosen on built-in objects (docs/SIM_TASKS.md)
     physics: str = "mjx"
     resolution: int = 64
     seed: int = 0
@@ -71,8 +73,10 @@ class SweepConfig:
             raise ValueError(f"SweepConfig.task {self.task!r}: choose from {tasks.names()}")
         if self.physics not in PHYSICS:
             raise ValueError(f"SweepConfig.physics {self.physics!r}: choose from {PHYSICS}")
-        if self.half_height is not None and not 0 < self.half_height[0] <= self.half_height[1]:
-            raise ValueError(f"SweepConfig.half_height {self.half_height}: want 0 < LO <= HI (m)")
+        for name in SIZE_FIELDS:
+            r = getattr(self, name)
+            if r is not None and not 0 < r[0] <= r[1]:
+                raise ValueError(f"SweepConfig.{name} {r}: want 0 < LO <= HI (m)")
         if self.grasp_height not in GRASP_HEIGHTS:
             raise ValueError(f"SweepConfig.grasp_height {self.grasp_height!r}: choose from {GRASP_HEIGHTS}")
 
@@ -90,6 +94,10 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
                     help="with --kinds: half heights of the flat-topped kinds (box, L, T, U), "
                          "uniform in [LO, HI] m (default 0.02,0.035: 4-7 cm tall; 0.08,0.12: as tall as "
                          "YCB's bottles and boxes)")
+    ap.add_argument("--half-size", type=metre_range, metavar="LO,HI",
+                    help="with --kinds: horizontal half extents of the box kind and the arm lengths of L and T, "
+                         "uniform in [LO, HI] m (default 0.015,0.025: 3-5 cm boxes; 0.03,0.08: as wide as "
+                         "YCB's cracker box, wider than the 8 cm opening one way or both)")
     ap.add_argument("--objects-dir",
                     help="a folder of mesh objects (object folders with a URDF, as YCB, or OBJ/STL/PLY files, "
                          "in metres) instead of --kinds: the object list is swept over the slots, one group "
@@ -120,7 +128,7 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--grasp-height", choices=GRASP_HEIGHTS,
                     help="closed/open: where the hand closes below the top the network's view saw "
                          "(sim.controller.grasp_height): 'top' 2 cm below it; 'middle' half its height, "
-                         "2-3.5 cm (round objects); 'adaptive' the middle below a 7 cm top, else 2 cm below it")
+                         "2-3.5 cm (round objects); 'round' (the default) the middle where the seen top is round, else 2 cm below it")
     ap.add_argument("--physics", choices=PHYSICS)
     ap.add_argument("--resolution", type=int, help="square depth image (pixels)")
     ap.add_argument("--seed", type=int)
@@ -184,10 +192,11 @@ def sweep_configs(args: SweepConfig) -> list[Any]:
     common = dict(num_objects=args.objects, start_height=args.start_height, task=args.task, attempts=attempts,
                   max_failures=args.max_failures, grip_force=grip_force(args), workspace_half=args.workspace_half)
     try:
-        if args.objects_dir and args.half_height is not None:
-            raise ValueError("--half-height sizes the built-in kinds; mesh objects keep their own size")
+        given = {field: tuple(getattr(args, name)) for name, field in SIZE_FIELDS.items() if getattr(args, name) is not None}
+        if args.objects_dir and given:
+            raise ValueError("--half-height and --half-size size the built-in kinds; mesh objects keep their own size")
         if not args.objects_dir:
-            sizes = {} if args.half_height is None else {"half_z": tuple(args.half_height)}
+            sizes = given
             return [E.SimConfig(kinds=parse_kinds(args.kinds), **sizes, **common)]
         from hrg_jax.world import meshes
         from hrg_jax.world.scene_config import SceneConfig
@@ -255,7 +264,7 @@ def run(args: SweepConfig) -> dict[str, Any]:
         "checkpoint": args.checkpoint, "model": spec,
     }
     if not args.objects_dir:
-        summary["half_height"] = list(cfg.half_z)
+        summary |= {name: list(getattr(cfg, field)) for name, field in SIZE_FIELDS.items()}
     if args.objects_dir:
         summary |= {"objects_dir": args.objects_dir, "groups": objects, "envs_per_group": args.num_envs}
         summary |= object_summary(out, env_objects, task, cfg)

@@ -47,9 +47,8 @@ def sweep_args(folder: Path) -> Any:
         names = list(dict.fromkeys(n for g in s["groups"] for n in g))  # sweep.object_groups' order
         return sweep.SweepConfig(num_envs=s["envs_per_group"], objects_dir=s["objects_dir"],
                                  object_names=",".join(names), **common)
-    hh = s.get("half_height")
-    return sweep.SweepConfig(num_envs=s["num_envs"], kinds=",".join(s["kinds"]),
-                             half_height=tuple(hh) if hh else None, **common)
+    sizes = {name: tuple(s[name]) for name in sweep.SIZE_FIELDS if s.get(name)}
+    return sweep.SweepConfig(num_envs=s["num_envs"], kinds=",".join(s["kinds"]), **sizes, **common)
 
 
 def pick_envs(net: list[dict[str, str]], limit: int) -> list[int]:

@@ -69,20 +69,38 @@ def test_plan_from_rect_round_trip() -> None:
                              jnp.asarray(cam_rot), intr, "middle")
     np.testing.assert_array_equal(np.asarray(mid.xyz[:2]), np.asarray(plan.xyz[:2]))
     assert abs(float(mid.xyz[2]) - centre[2] / 2) < 1e-3
+    # "round" on this flat top closes as "top"; on a dome of 3 cm radius at the same centre, as "middle"
+    flat = cam.plan_from_rect(rect, jnp.float32(0.9), jnp.bool_(True), depth, jnp.asarray(cam_pos),
+                              jnp.asarray(cam_rot), intr, "round")
+    assert abs(float(flat.xyz[2]) - float(plan.xyz[2])) < 1e-6
+    rows, cols = np.mgrid[0:64, 0:64]
+    rays = np.stack([(cols + 0.5 - intr.cx) / intr.fx, -(rows + 0.5 - intr.cy) / intr.fy], -1)
+    off = np.linalg.norm((rays - rays[round(row[0]), round(col[0])]) * z[0], axis=-1)  # m from the centre pixel
+    dome = z[0] + 0.03 - np.sqrt(np.maximum(0.03 ** 2 - off ** 2, 0.0))
+    rnd = cam.plan_from_rect(rect, jnp.float32(0.9), jnp.bool_(True), jnp.asarray(dome, jnp.float32),
+                             jnp.asarray(cam_pos), jnp.asarray(cam_rot), intr, "round")
+    assert abs(float(rnd.xyz[2]) - float(mid.xyz[2])) < 2e-3
+    is_round = lambda d: bool(cam.top_is_round(rect[0], rect[1], rect[2], jnp.asarray(d, jnp.float32),
+                                               jnp.asarray(cam_pos), jnp.asarray(cam_rot), intr))
+    assert is_round(dome) and not is_round(depth)
+    off_apex = np.roll(dome, 1, axis=1)  # the grasp centre a pixel (6 mm) beside the apex
+    assert is_round(off_apex)
+    edge = np.where(cols > col[0] + 2, z[0] + 0.05, z[0])  # a flat top cut off beside the centre
+    assert not is_round(edge)
 
 
 def test_grasp_height_rules() -> None:
-    """'top': 2 cm below any top; 'middle': half the height, 2-3.5 cm below the top; 'adaptive'
-    the middle of tops below SHORT_OBJECT, else 'top'; all keep
-    the pads off the table; an unknown rule is refused before any trace."""
+    """'top': 2 cm below any top; 'middle': half the height, 2-3.5 cm below the top; 'round' the
+    middle where the top is round, else 'top'; all keep the pads off the table; an unknown rule
+    is refused before any trace."""
     tops = jnp.array([0.015, 0.03, 0.066, 0.07, 0.24])
     np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "top")),
                                [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.046, 0.05, 0.22], atol=1e-6)
     np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "middle")),
                                [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.033, 0.035, 0.205], atol=1e-6)
-    # "adaptive": the middle below a 7 cm top (6.6 cm: 3.3 cm below), 2 cm below from 7 cm up
-    np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "adaptive")),
-                               [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.033, 0.05, 0.22], atol=1e-6)
+    rounded = jnp.array([True, False, True, False, True])
+    np.testing.assert_allclose(np.asarray(C.grasp_height(tops, "round", rounded)),
+                               [C.MIN_TCP_Z, C.MIN_TCP_Z, 0.033, 0.05, 0.205], atol=1e-6)
     from sim import sweep
     assert sweep.GRASP_HEIGHTS == C.GRASP_HEIGHTS  # the command line's choices, kept jax-free there
     with pytest.raises(ValueError, match="middle"):

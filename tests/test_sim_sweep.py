@@ -38,13 +38,15 @@ def test_native_oracle_sweep_writes_outputs(tmp_path: Path) -> None:
 
 
 def test_half_height_sizes_the_built_in_kinds(tmp_path: Path) -> None:
-    """--half-height LO,HI reaches the scenes (a 16-24 cm box stands in every env; by default
-    4-7 cm); a malformed range and one given with mesh objects are refused."""
+    """--half-height and --half-size LO,HI reach the scenes (a 16-24 cm box stands in every env;
+    by default 4-7 cm; 6-16 cm wide ones); a malformed range and one given with mesh objects are refused."""
     args = sweep.parse_args(["--half-height", "0.08,0.12", "--num-envs", "2"])
     assert args.half_height == (0.08, 0.12)
     cfg, = sweep.sweep_configs(args)
     heights = [objs[0].height for objs in E.env_scenes(0, 4, cfg)]
     assert all(0.16 <= h <= 0.24 for h in heights), heights
+    wide, = sweep.sweep_configs(sweep.parse_args(["--half-size", "0.03,0.08"]))
+    assert all(0.03 <= x <= 0.08 for o in E.env_scenes(0, 4, wide) for x in o[0].size[:2])
     assert all(o[0].height <= 0.07 for o in E.env_scenes(0, 4, sweep.sweep_configs(sweep.parse_args([]))[0]))
     for bad in (["--half-height", "0.1"], ["--half-height", "a,b"]):
         with pytest.raises(SystemExit):
