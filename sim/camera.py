@@ -78,7 +78,8 @@ def top_is_round(row: jax.Array, col: jax.Array, angle: jax.Array, depth: jax.Ar
     ``angle`` at least as a sphere of controller.ROUND_RADIUS: the second difference of its
     height over points about ROUND_PROBE (m) to either side (whole pixels), wherever the centre
     sits on the dome; a step of more than ROUND_MAX_STEP to either side is an edge, not a curve
-    (a box grasped by its edge), and a flat top has none."""
+    (a box grasped by its edge), and a flat top has none. The probe's pixels assume the
+    eye-in-hand camera looks straight down (its height above the centre is the distance)."""
     def seen(r: jax.Array, c: jax.Array) -> jax.Array:
         ri = jnp.clip(jnp.round(r).astype(jnp.int32), 0, intr.height - 1)
         ci = jnp.clip(jnp.round(c).astype(jnp.int32), 0, intr.width - 1)
