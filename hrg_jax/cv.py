@@ -119,12 +119,13 @@ def summarise(rows: list[dict[str, Any]], record: dict[str, Any], command: str, 
     return summary
 
 
-def parse_decodings(items: list[str]) -> list[dict[str, Any]]:
+def parse_decodings(items: list[str], tta: str = "none") -> list[dict[str, Any]]:
     """``q_sigma=0,1,2 threshold=0,0.2 tta=none,d4`` -> every combination, as decode settings
-    (``tta``: the test-time symmetry group of hrg_jax.tta the network's maps are averaged over)."""
+    (``tta``: the test-time symmetry group of hrg_jax.tta the network's maps are averaged over;
+    when not given, the recipe's own ``tta``)."""
     from hrg_jax.tta import GROUPS
 
-    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "tta": ["none"]}
+    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "tta": [tta]}
     for item in items:
         name, sep, values = item.partition("=")
         if not sep or name not in axes:
@@ -184,7 +185,7 @@ def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict
     return rows
 
 
-def write_decodings(rows: list[dict[str, Any]], command: str, out: Path) -> None:
+def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: str = "none") -> None:
     """decode.md / decode.json: top-1 of each decoding, per fold and as mean ± std over folds."""
     by: dict[tuple[str, float, float], list[dict[str, Any]]] = {}
     for r in rows:
@@ -202,7 +203,7 @@ def write_decodings(rows: list[dict[str, Any]], command: str, out: Path) -> None
                                    + "\n\nTop-1 of each fold's final model on its validation fold, the network "
                                    "run once per test-time symmetry group (hrg_jax.tta: none, the image alone; "
                                    "mirror, rot4, d4: the maps averaged over mirrored and turned copies) and its "
-                                   f"maps decoded each way (the default: none, sigma {Q_SIGMA:g}, threshold "
+                                   f"maps decoded each way (the recipe's: {tta}, sigma {Q_SIGMA:g}, threshold "
                                    f"{THRESHOLD:g}).\n")
 
 
@@ -237,8 +238,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if not sep or name not in registry.real_names():
             raise SystemExit(f"--real {item!r}: expected NAME=DIR with NAME one of {', '.join(registry.real_names())}")
         real[name] = folder
-    grid = parse_decodings(args.decodings) if args.decodings else None
     recipe = parse_train_args(rest)
+    grid = parse_decodings(args.decodings, recipe.tta) if args.decodings else None
     configs = fold_configs(recipe, args.out, args.folds)
     record = recipe_record(recipe)
     check_recipe(args.out, record)
@@ -251,7 +252,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     summary = summarise(rows, record, command, args.out)
     print((args.out / "cv.md").read_text(), flush=True)
     if grid:
-        write_decodings([r for cfg in configs for r in score_decodings(Path(cfg.workdir), grid)], command, args.out)
+        write_decodings([r for cfg in configs for r in score_decodings(Path(cfg.workdir), grid)], command, args.out,
+                        recipe.tta)
         print((args.out / "decode.md").read_text(), flush=True)
     return summary
 

@@ -75,6 +75,8 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
         assert loose["n_images"] == r["n_images"] and loose["correct"] >= default["correct"]
     assert "| none | 2 | 0.2 |" in (tmp_path / "out" / "decode.md").read_text()
     assert "| d4 | 2 | 0.2 |" in (tmp_path / "out" / "decode.md").read_text()
+    # without tta=..., the recipe's own group is decoded (the row that equals the fold table)
+    assert {d["tta"] for d in cv.parse_decodings(["q_sigma=0,2"], "d4")} == {"d4"}
     with pytest.raises(SystemExit, match="q_sigma=V"):
         cv.main(argv + ["--decodings", "sigma=1"])
     with pytest.raises(SystemExit, match="tta groups are none, mirror, rot4, d4"):
