@@ -149,11 +149,14 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
     def observe(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:
         return depth_mjx(m, d, cam, intr), d.cam_xpos[cam], d.cam_xmat[cam].reshape(3, 3)
 
-    def plan(obs: tuple, params: Any, net_vars: Any) -> tuple[C.Plan, jax.Array]:
-        depth, cam_pos, cam_mat = obs
+    def maps_of(depth: jax.Array, net_vars: Any) -> dict[str, jax.Array]:
         out = symmetric_forward(lambda x: module.apply(net_vars, x, train=False),
                                 network_input(depth, level_depth)[None], tta)
-        maps = {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
+        return {k: out[k][0] for k in ("pos", "cos", "sin", "width")}
+
+    def plan(obs: tuple, params: Any, net_vars: Any) -> tuple[C.Plan, jax.Array]:
+        depth, cam_pos, cam_mat = obs
+        maps = maps_of(depth, net_vars)
         dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
                            threshold=threshold, width_scale=width_scale)  # the predictor's decoder
         p = plan_from_rect(dec.rects[0], dec.scores[0], dec.valid[0], depth, cam_pos, cam_mat, intr, grasp_height)
@@ -166,4 +169,4 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
            f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}"
            + (" level_depth" if level_depth else "") + ("" if grasp_height == "top" else f" grasp_height={grasp_height}")
            + ("" if tta == "none" else f" tta={tta}"))
-    return Perception(observe, plan, body, "network", key)
+    return Perception(observe, plan, body, "network", key, maps=maps_of)

@@ -31,6 +31,8 @@ class Perception:
     kind: str  # "oracle" | "network"
     key: str = ""  # everything that shapes the traced program (keys the exported-program cache)
     bodies: tuple[int, ...] = ()  # oracle: every object's body, in slot order
+    # network: the maps its plan decodes, maps(depth [H, W], net) -> {pos, cos, sin, width} [H, W]
+    maps: Callable[[Any, Any], dict[str, jax.Array]] | None = None
 
 
 def oracle_perception(bodies: int | Sequence[int]) -> Perception:

@@ -72,15 +72,8 @@ def rerun(args: Any, envs: list[int]) -> list[dict[str, Any]]:
     from sim import env as E
     from sim import native
     from sim import sweep
-    from hrg_jax.tta import symmetric_forward
-    import hrg_jax.models as models
 
     configs = sweep.sweep_configs(args)
-    predictor = models.load(args.checkpoint)
-    level = bool((predictor.spec.get("preprocess") or {}).get("level_depth"))
-    tta = str(predictor.spec.get("tta", "none"))
-    maps_of = jax.jit(lambda v, d: symmetric_forward(lambda x: predictor.module.apply(v, x, train=False),
-                                                     cam.network_input(d, level)[None], tta)["pos"][0])
     intr = cam.intrinsics(args.resolution)
     q0 = C.start_pose(args.start_height)
     found: dict[int, dict[str, Any]] = {}
@@ -91,6 +84,7 @@ def rerun(args: Any, envs: list[int]) -> list[dict[str, Any]]:
         mj = E.build_model(cfg)
         bodies = E.object_index(mj, cfg).bodies
         perception, net, _ = sweep.make_perception(args, mj, bodies, intr)
+        q_map = jax.jit(lambda d, v: perception.maps(d, v)["pos"])  # the maps its plans decode
         parts = [E.params_from_scenes(args.seed, 1, cfg, start=i, move=args.move, drift=args.drift) for i in mine]
         params = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *parts)
         views: list[tuple[Any, Any]] = []
@@ -103,7 +97,7 @@ def rerun(args: Any, envs: list[int]) -> list[dict[str, Any]]:
             v = int(np.argmin(gap))
             (depth, cam_pos, cam_mat), plan = views[v]
             found[i] = {"depth": np.asarray(depth[b]), "cam_pos": np.asarray(cam_pos[b]), "cam_mat": np.asarray(cam_mat[b]),
-                        "q": np.asarray(maps_of(net, jnp.asarray(depth[b]))), "view": v,
+                        "q": np.asarray(q_map(jnp.asarray(depth[b]), net)), "view": v,
                         "plan": jax.tree_util.tree_map(lambda x: np.asarray(x[b]), plan),
                         "success": bool(out["success"][b])}
     return [found[i] for i in envs]
