@@ -152,6 +152,13 @@ class TrainConfig:
     # image wherever the model is evaluated or used: none | mirror | rot4 | d4 (all 8);
     # recorded in model.json, so evaluate.py and the predictor use it too
     tta: str = "none"
+    # > 0: after the last step, every BatchNorm's statistics re-estimated over this many more
+    # epochs of training batches, each weighted alike (hrg_jax.precise_bn), instead of the
+    # running estimate of the last few batches; the exported model has them
+    precise_bn: int = 0
+    # > 1: train this many networks of the recipe, member k with seed seed + k in WORKDIR/member{k},
+    # and export their ensemble (hrg_jax.models.ensemble: the maps averaged) in WORKDIR
+    ensemble: int = 1
     layer_fusion: bool = True
     seed: int = 0
     workdir: str = "workdir"
@@ -238,7 +245,7 @@ class TrainConfig:
             raise ValueError(f"--dataset {self.dataset} needs --data-dir")
         resolve_split(self.dataset, self.split)  # raises naming the splits the dataset has
         check_input_mode(self.dataset, self.input)
-        for name in ("image_size", "batch_size", "epochs", "eval_every", "keep", "width_scale"):
+        for name in ("image_size", "batch_size", "epochs", "eval_every", "keep", "width_scale", "ensemble"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if not 0 <= self.lr_warmup < 1:
@@ -266,6 +273,9 @@ class TrainConfig:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.level_depth and self.input == "rgb":
             raise ValueError("--level-depth levels the depth channel: use it with --input d or rgbd, not rgb")
+        if self.precise_bn < 0:
+            raise ValueError(f"--precise-bn must be >= 0 (epochs of training batches; 0: the running estimate), "
+                             f"got {self.precise_bn}")
         if self.crop_size < 0:
             raise ValueError(f"--crop-size must be >= 0 (0: the dataset's protocol), got {self.crop_size}")
         if self.train_images < 0:

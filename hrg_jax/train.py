@@ -12,6 +12,7 @@ by process 0.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -41,6 +42,8 @@ from hrg_jax.losses import MAPS, maps_loss
 from hrg_jax.models.conv_ops import kernel_gradients
 from hrg_jax.pipeline import make_loaders, training_pixel_scale, write_bad_log
 from hrg_jax.placement import Placement, any_process
+from hrg_jax.models.ensemble import combine_variables
+from hrg_jax.precise_bn import recalibrate
 from hrg_jax.runtime import configure_xla, kernel_gradient_form, use_compile_cache
 
 log = logging.getLogger("hrg_jax.train")
@@ -228,6 +231,8 @@ class RunResult:
 def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bool = False) -> RunResult:
     """Train (or resume) the run of `cfg` in `cfg.workdir`; returns the final step and metrics."""
     cfg.validate()
+    if cfg.ensemble > 1:
+        return _train_ensemble(cfg, loaders, quiet)
     main = distributed.is_main()  # process 0 writes metrics.csv, TensorBoard and config.json
     quiet = quiet or not main
     workdir = Path(cfg.workdir).resolve()
@@ -358,6 +363,8 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
                     logbook.row(row)
                     save(val_acc)
         ckpts.wait()
+        if not interrupted and cfg.precise_bn:
+            state, val = _precise_bn(module, state, train_loader, val_loader, eval_fn, placement, cfg, quiet)
         if not interrupted:  # every process: orbax writes the exported variables cooperatively
             n_train = len(np.unique(train_loader.dataset.indices)) if is_loader else None
             _export(workdir, cfg, state, step, preprocess, n_train)
@@ -367,6 +374,30 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     if interrupted:
         print(f"[train] stopped at step {step}; rerun the same command to resume", file=sys.stderr, flush=True)
     return RunResult(workdir, step, train_loader.state()["epoch"], history, val, interrupted)
+
+
+def _precise_bn(module: Any, state: TrainState, train_loader: Any, val_loader: Any, eval_fn: Callable,
+                placement: Placement, cfg: TrainConfig, quiet: bool) -> tuple[TrainState, dict[str, float]]:
+    """The final state with BatchNorm statistics re-estimated over ``cfg.precise_bn`` more epochs
+    of training batches (hrg_jax.precise_bn; the draws of the epochs after the last, so a rerun
+    gives the same bits), and its validation."""
+    t0 = time.perf_counter()
+
+    def batches() -> Any:
+        for _ in range(cfg.precise_bn):
+            yield from train_loader
+
+    jit = lambda fn: jax.jit(fn, in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
+    put = lambda images: placement.put_batch({"image": images}, ("image",))["image"]
+    variables = recalibrate(module, {"params": state.params, "batch_stats": state.batch_stats}, batches(), put, jit)
+    state = state.replace(batch_stats=jax.device_put(variables["batch_stats"], placement.replicated))
+    val = evaluate_loader(eval_fn, {"params": state.params, "batch_stats": state.batch_stats},
+                          val_loader, placement, cfg.batch_size)
+    if not quiet:
+        print(f"[train] precise BatchNorm statistics over {cfg.precise_bn} epoch(s) of training batches "
+              f"({time.perf_counter() - t0:.0f} s): val accuracy {val['accuracy']:.4f} "
+              f"(top-{cfg.top_n} {val['accuracy_topn']:.4f})", flush=True)
+    return state, val
 
 
 def pretrained_variables(cfg: TrainConfig, tree: Mapping[str, Any]) -> dict[str, Any]:
@@ -410,7 +441,10 @@ def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
         # a key the saved config lacks was added later, and the run that wrote it used its default
         old = {**json.loads(TrainConfig().to_json()), **json.loads(path.read_text())}
         # Budget fields may change on resume (e.g. more epochs); everything else must match.
-        free = {"max_steps", "eval_every", "keep", "checkpoint_every", "num_workers", "workdir", "preset"}
+        # precise_bn and tta act after the steps (the export; tta also the validation figures): a
+        # finished run re-exports with another value, and the steps are the same bits either way
+        free = {"max_steps", "eval_every", "keep", "checkpoint_every", "num_workers", "workdir", "preset",
+                "precise_bn", "tta"}
         if new.get("lr_schedule") == "constant":
             free.add("epochs")  # more epochs extend a constant-lr run; a cosine schedule depends on them
         diff = sorted(k for k in set(old) | set(new) if k not in free and old.get(k) != new.get(k))
@@ -423,6 +457,13 @@ def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
         os.replace(tmp, path)
 
 
+def _export_record(cfg: TrainConfig, preprocess: dict[str, Any], train_samples: int | None) -> dict[str, Any]:
+    """What model.json records of the run besides the model itself."""
+    return {"dataset": cfg.dataset, "init_from": cfg.init_from, "train_samples": train_samples,
+            "image_size": cfg.image_size, "crop": cfg.crop, "tta": cfg.tta, "precise_bn": cfg.precise_bn,
+            "preprocess": preprocess}
+
+
 def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, preprocess: dict[str, Any],
             train_samples: int | None = None) -> None:
     """Write the final model as an exported model dir (model.json + variables) in the workdir."""
@@ -432,10 +473,65 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, prepr
     variables = jax.device_get(variables)
     models.save(workdir, cfg.model, models.INPUT_CHANNELS[cfg.input], variables, input_mode=cfg.input,
                 overrides=cfg.model_kwargs(), width_scale=cfg.width_scale,
-                extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
-                       "init_from": cfg.init_from, "train_samples": train_samples,
-                       "image_size": cfg.image_size, "crop": cfg.crop, "tta": cfg.tta,
-                       "preprocess": preprocess})
+                extra={"source": f"hrg_jax.train step {step}", "step": step,
+                       **_export_record(cfg, preprocess, train_samples)})
+
+
+def member_config(cfg: TrainConfig, k: int) -> TrainConfig:
+    """Member ``k`` of an ensemble run: the recipe with seed ``seed + k`` in WORKDIR/member{k}
+    (built-in data generated once, in WORKDIR/data, for every member)."""
+    workdir = Path(cfg.workdir)
+    data_dir = cfg.data_dir or (str(workdir / "data") if cfg.dataset == "synthetic" else None)
+    return dataclasses.replace(cfg, seed=cfg.seed + k, ensemble=1, workdir=str(workdir / f"member{k}"),
+                               data_dir=data_dir).validate()
+
+
+def _train_ensemble(cfg: TrainConfig, loaders: tuple[Any, Any] | None, quiet: bool) -> RunResult:
+    """``cfg.ensemble`` members trained one after another (each resumes on its own; a finished one
+    only re-exports), then their ensemble exported in WORKDIR and scored on the validation split."""
+    if loaders is not None:
+        raise ValueError("--ensemble: each member builds its own loaders from its seed; pass no loaders")
+    main = distributed.is_main()
+    quiet = quiet or not main
+    workdir = Path(cfg.workdir).resolve()
+    workdir.mkdir(parents=True, exist_ok=True)
+    _check_config(workdir, cfg, write=main)
+    results = []
+    for k in range(cfg.ensemble):
+        member = member_config(cfg, k)
+        if not quiet:
+            print(f"[train] ensemble member {k + 1}/{cfg.ensemble} (seed {member.seed}) in {member.workdir}", flush=True)
+        res = train(member, quiet=quiet)
+        results.append(res)
+        if res.interrupted:
+            return RunResult(workdir, res.step, res.epoch, res.loss_history, None, True)
+    specs, variables = [], []
+    for k in range(cfg.ensemble):
+        spec, _, v = models.load_variables(workdir / f"member{k}")
+        specs.append(spec)
+        variables.append(v)
+    members = [{"model": s["model"], "overrides": s["overrides"]} for s in specs]
+    channels = models.INPUT_CHANNELS[cfg.input]
+    module = models.get("ensemble", input_channels=channels, members=members)
+    combined = combine_variables(variables)
+    preprocess = json.loads((workdir / "member0" / "preprocess.json").read_text())
+    if main:
+        write_preprocess(workdir, preprocess)
+        models.save(workdir, "ensemble", channels, combined, input_mode=cfg.input, overrides={"members": members},
+                    width_scale=cfg.width_scale,
+                    extra={"source": f"hrg_jax.train ensemble of {cfg.ensemble}", "step": [r.step for r in results],
+                           "members": [f"member{k}" for k in range(cfg.ensemble)],
+                           **_export_record(cfg, preprocess, specs[0].get("train_samples"))})
+    placement = Placement.create(cfg.num_devices)
+    _, val_loader = make_loaders(member_config(cfg, 0), workdir)
+    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss, cfg.tta),
+                      in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
+    val = evaluate_loader(eval_fn, jax.device_put(combined, placement.replicated), val_loader, placement, cfg.batch_size)
+    if not quiet:
+        print(f"[train] ensemble of {cfg.ensemble}: val accuracy {val['accuracy']:.4f} "
+              f"(top-{cfg.top_n} {val['accuracy_topn']:.4f}) on {val['n_images']} images -> {workdir}", flush=True)
+    history = [x for r in results for x in r.loss_history]
+    return RunResult(workdir, sum(r.step for r in results), results[-1].epoch, history, val)
 
 
 def main(argv: list[str] | None = None) -> RunResult:

@@ -65,7 +65,7 @@ def test_overrides_reach_the_config() -> None:
 
 # --- every registered model runs under jit ----------------------------------------------------
 
-@pytest.mark.parametrize("name", models.names())
+@pytest.mark.parametrize("name", [n for n in models.names() if n != "ensemble"])  # members: test_ensemble
 def test_every_model_builds_and_runs_under_jit(name: str) -> None:
     m = models.get(name, input_channels=3)
     x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 32, 32, 3)), jnp.float32)

@@ -20,7 +20,7 @@ import numpy as np
 from hrg_jax import shipped
 from hrg_jax.grasp import WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
 from hrg_jax.inputs import INPUT_MODES
-from hrg_jax.models import fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
+from hrg_jax.models import ensemble, fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.runtime import enable_onednn
 from hrg_jax.models.layers import zero_heads
 from hrg_jax.models.registry import abstract_variables, count, get, multiply_adds, names, param_count, register

@@ -14,7 +14,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--models", nargs="*", default=None, help="subset of registered names")
     args = parser.parse_args(argv)
     print(f"{'model':<22}" + "".join(f"{m:>14}" for m in INPUT_CHANNELS))
-    for name in args.models or names():
+    for name in args.models or [n for n in names() if n != "ensemble"]:  # an ensemble's count is its members'
         counts = [param_count(name, input_channels=c) for c in INPUT_CHANNELS.values()]
         print(f"{name:<22}" + "".join(f"{n:>14,}" for n in counts))
     fused = param_count("hrgnet_w48", 4, layer_fusion=False)

@@ -173,6 +173,10 @@ class BatchNorm(nn.Module):
                 m = self.momentum
                 ra_mean.value = m * ra_mean.value + (1.0 - m) * lax.stop_gradient(mean)
                 ra_var.value = m * ra_var.value + (1.0 - m) * lax.stop_gradient(unbiased)
+                # the batch's own moments, read by hrg_jax.precise_bn (a no-op unless that
+                # collection is mutable)
+                self.sow("batch_moments", "mean", lax.stop_gradient(mean))
+                self.sow("batch_moments", "var", lax.stop_gradient(unbiased))
         else:
             mean, var = ra_mean.value, ra_var.value
         mul = scale * lax.rsqrt(var + self.epsilon)
