@@ -42,7 +42,7 @@ from hrg_jax.losses import MAPS, maps_loss
 from hrg_jax.models.conv_ops import kernel_gradients
 from hrg_jax.pipeline import make_loaders, training_pixel_scale, write_bad_log
 from hrg_jax.placement import Placement, any_process
-from hrg_jax.models.ensemble import combine_variables
+from hrg_jax.ensemble import export_ensemble
 from hrg_jax.precise_bn import recalibrate
 from hrg_jax.runtime import configure_xla, kernel_gradient_form, use_compile_cache
 
@@ -457,13 +457,6 @@ def _check_config(workdir: Path, cfg: TrainConfig, write: bool = True) -> None:
         os.replace(tmp, path)
 
 
-def _export_record(cfg: TrainConfig, preprocess: dict[str, Any], train_samples: int | None) -> dict[str, Any]:
-    """What model.json records of the run besides the model itself."""
-    return {"dataset": cfg.dataset, "init_from": cfg.init_from, "train_samples": train_samples,
-            "image_size": cfg.image_size, "crop": cfg.crop, "tta": cfg.tta, "precise_bn": cfg.precise_bn,
-            "preprocess": preprocess}
-
-
 def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, preprocess: dict[str, Any],
             train_samples: int | None = None) -> None:
     """Write the final model as an exported model dir (model.json + variables) in the workdir."""
@@ -473,8 +466,10 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, prepr
     variables = jax.device_get(variables)
     models.save(workdir, cfg.model, models.INPUT_CHANNELS[cfg.input], variables, input_mode=cfg.input,
                 overrides=cfg.model_kwargs(), width_scale=cfg.width_scale,
-                extra={"source": f"hrg_jax.train step {step}", "step": step,
-                       **_export_record(cfg, preprocess, train_samples)})
+                extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
+                       "init_from": cfg.init_from, "train_samples": train_samples,
+                       "image_size": cfg.image_size, "crop": cfg.crop, "tta": cfg.tta, "precise_bn": cfg.precise_bn,
+                       "preprocess": preprocess})
 
 
 def member_config(cfg: TrainConfig, k: int) -> TrainConfig:
@@ -505,23 +500,13 @@ def _train_ensemble(cfg: TrainConfig, loaders: tuple[Any, Any] | None, quiet: bo
         results.append(res)
         if res.interrupted:
             return RunResult(workdir, res.step, res.epoch, res.loss_history, None, True)
-    specs, variables = [], []
-    for k in range(cfg.ensemble):
-        spec, _, v = models.load_variables(workdir / f"member{k}")
-        specs.append(spec)
-        variables.append(v)
-    members = [{"model": s["model"], "overrides": s["overrides"]} for s in specs]
-    channels = models.INPUT_CHANNELS[cfg.input]
-    module = models.get("ensemble", input_channels=channels, members=members)
-    combined = combine_variables(variables)
-    preprocess = json.loads((workdir / "member0" / "preprocess.json").read_text())
+    names = [f"member{k}" for k in range(cfg.ensemble)]
     if main:
-        write_preprocess(workdir, preprocess)
-        models.save(workdir, "ensemble", channels, combined, input_mode=cfg.input, overrides={"members": members},
-                    width_scale=cfg.width_scale,
-                    extra={"source": f"hrg_jax.train ensemble of {cfg.ensemble}", "step": [r.step for r in results],
-                           "members": [f"member{k}" for k in range(cfg.ensemble)],
-                           **_export_record(cfg, preprocess, specs[0].get("train_samples"))})
+        write_preprocess(workdir, json.loads((workdir / "member0" / "preprocess.json").read_text()))
+    # every process, as _export: orbax writes the variables cooperatively
+    export_ensemble(workdir, [workdir / n for n in names], names, cfg.tta,
+                    f"hrg_jax.train ensemble of {cfg.ensemble}", {"precise_bn": cfg.precise_bn})
+    _, module, combined = models.load_variables(workdir)
     placement = Placement.create(cfg.num_devices)
     _, val_loader = make_loaders(member_config(cfg, 0), workdir)
     eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss, cfg.tta),

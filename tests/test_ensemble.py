@@ -14,6 +14,7 @@ import pytest
 from conftest import assert_bit_equal
 from test_train import _cfg, tiny_synthetic  # noqa: F401  (the session's tiny built-in set)
 
+from hrg_jax import ensemble as ensemble_cli
 from hrg_jax import models
 from hrg_jax.models.ensemble import combine_variables
 from hrg_jax.models.layers import BatchNorm
@@ -106,3 +107,11 @@ def test_ensemble_run_trains_each_seed_and_exports_their_mean(tiny_synthetic: Pa
     again = train(_cfg(tiny_synthetic, tmp_path / "ens", ensemble=2, precise_bn=1, **kw), quiet=True)
     assert again.val == res.val
     np.testing.assert_array_equal(models.load(ens)(x)["pos"], both["pos"])
+    # the same ensemble from the exported members (hrg_jax.ensemble's CLI), and members that see
+    # their input otherwise are refused, naming what differs
+    cli = ensemble_cli.main([str(ens / "member0"), str(ens / "member1"), "--out", str(tmp_path / "cli")])
+    np.testing.assert_array_equal(models.load(cli)(x)["pos"], both["pos"])
+    spec1 = json.loads((ens / "member1" / "model.json").read_text())
+    (ens / "member1" / "model.json").write_text(json.dumps({**spec1, "image_size": 64}))
+    with pytest.raises(SystemExit, match="member .*member1 has image_size 64"):
+        ensemble_cli.main([str(ens / "member0"), str(ens / "member1"), "--out", str(tmp_path / "bad")])
