@@ -4,11 +4,10 @@ variance are re-estimated as the equal-weight average over whole epochs of train
 During training each BatchNorm keeps PyTorch's running estimate (momentum 0.1, docs/FACTS.md
 §4): an exponential average dominated by the last ten or so batches, 160 images of a 16-image
 batch, under the training's augmentation. The network evaluation sees is then the last
-optimiser step's weights with statistics of whichever few batches came last: the fold
-trainings' validation moved by 2-3 points between epochs at a learning rate of 1e-5
-(docs/RESULTS.md "Precise BatchNorm statistics"). Re-estimating them over every training
-batch of one or more extra epochs ("precise BN", Wu & Johnson 2021, "Rethinking 'Batch' in
-BatchNorm") removes that noise and leaves the weights alone.
+optimiser step's weights with statistics of whichever few batches came last. Re-estimating
+them over every training batch of one or more extra epochs ("precise BN", Wu & Johnson 2021,
+"Rethinking 'Batch' in BatchNorm") removes that part of the noise and leaves the weights
+alone; on the Cornell folds it moved no count (docs/RESULTS.md "Precise BatchNorm statistics").
 
 Each batch is run in training mode (every BatchNorm normalises with its own batch's moments,
 as in training), and the moments each layer saw are read back through the ``batch_moments``

@@ -40,7 +40,7 @@ from hrg_jax.loading import write_preprocess
 from hrg_jax.eval_pass import TRAIN_KEYS, evaluate_loader, make_eval_step
 from hrg_jax.losses import MAPS, maps_loss
 from hrg_jax.models.conv_ops import kernel_gradients
-from hrg_jax.pipeline import make_loaders, training_pixel_scale, write_bad_log
+from hrg_jax.pipeline import make_loaders, make_split_loader, training_pixel_scale, write_bad_log
 from hrg_jax.placement import Placement, any_process
 from hrg_jax.ensemble import export_ensemble
 from hrg_jax.precise_bn import recalibrate
@@ -290,8 +290,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     step_fn = jax.jit(make_train_step(module, tx, cfg.loss, cfg.width_loss, kernel_gradient_form()), donate_argnums=0,
                       in_shardings=(placement.replicated, placement.batch),
                       out_shardings=(placement.replicated, placement.replicated))
-    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss, cfg.tta),  # replicated out: every process reads it
-                      in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
+    eval_fn = _eval_fn(module, cfg, placement)
     history: list[float] = list(meta["history"])
     step = int(meta["step"])
     val = meta.get("val")
@@ -374,6 +373,12 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     if interrupted:
         print(f"[train] stopped at step {step}; rerun the same command to resume", file=sys.stderr, flush=True)
     return RunResult(workdir, step, train_loader.state()["epoch"], history, val, interrupted)
+
+
+def _eval_fn(module: Any, cfg: TrainConfig, placement: Placement) -> Callable:
+    """The jitted validation step of the run (replicated out: every process reads it)."""
+    return jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss, cfg.tta),
+                   in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
 
 
 def _precise_bn(module: Any, state: TrainState, train_loader: Any, val_loader: Any, eval_fn: Callable,
@@ -508,10 +513,9 @@ def _train_ensemble(cfg: TrainConfig, loaders: tuple[Any, Any] | None, quiet: bo
                     f"hrg_jax.train ensemble of {cfg.ensemble}", {"precise_bn": cfg.precise_bn})
     _, module, combined = models.load_variables(workdir)
     placement = Placement.create(cfg.num_devices)
-    _, val_loader = make_loaders(member_config(cfg, 0), workdir)
-    eval_fn = jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss, cfg.tta),
-                      in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
-    val = evaluate_loader(eval_fn, jax.device_put(combined, placement.replicated), val_loader, placement, cfg.batch_size)
+    val_loader = make_split_loader(member_config(cfg, 0), workdir, "val", cfg.batch_size)
+    val = evaluate_loader(_eval_fn(module, cfg, placement), jax.device_put(combined, placement.replicated),
+                          val_loader, placement, cfg.batch_size)
     if not quiet:
         print(f"[train] ensemble of {cfg.ensemble}: val accuracy {val['accuracy']:.4f} "
               f"(top-{cfg.top_n} {val['accuracy_topn']:.4f}) on {val['n_images']} images -> {workdir}", flush=True)

@@ -4,7 +4,7 @@ sin 2θ maps, as hrg_jax.tta averages turned copies).
 
 Registered as ``ensemble`` with the override ``members``: a list of {"model", "overrides"}
 (any registered models of the same input; their maps must have one size). The members'
-variables sit under ``members_0``, ``members_1``, ... of "params" and "batch_stats", so an
+variables sit under ``nets_0``, ``nets_1``, ... (``member_name``) of "params" and "batch_stats", so an
 ensemble is saved, loaded, shipped, evaluated and served like any other model. Training one:
 ``--ensemble N`` (hrg_jax.train: N members, seeds seed..seed+N-1; docs/RESULTS.md).
 """
