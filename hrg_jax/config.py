@@ -11,6 +11,7 @@ from typing import Any
 from hrg_jax.data import registry
 from hrg_jax.data.registry import check_input_mode, resolve_split
 from hrg_jax.world.scene_config import kinds_from_spec
+from hrg_jax.losses import WIDTH_LOSSES
 from hrg_jax.tta import GROUPS as TTA_GROUPS
 
 # The built-in data that transfers to real depth images (docs/DATA.md, "Where Cornell transfer
@@ -141,7 +142,8 @@ class TrainConfig:
     # smaller scale at a smaller input keeps the map's values, and so its loss, at the paper's size.
     width_scale: float = 150.0
     # Where the width map is regressed: all (every pixel, paper eq. 2) | grasp (only where the Q
-    # target is positive, the pixels the decoder reads it at; docs/RESULTS.md)
+    # target is positive, the pixels the decoder reads it at; docs/RESULTS.md) | grasp_log (there,
+    # in log units: HRG-Net's "log" width map, hrg_jax.losses)
     width_loss: str = "all"
     # The grasp heads' initial kernels: torch (PyTorch's default, as the authors' code) | zero
     # (the first prediction is the all-zero maps, the loss's own plateau, so the first steps
@@ -232,7 +234,7 @@ class TrainConfig:
     def validate(self) -> "TrainConfig":
         """Fail early, naming the bad value."""
         choices = {"dataset": registry.names(), "input": ("d", "rgb", "rgbd"),
-                   "loss": ("mse", "smooth_l1"), "width_loss": ("all", "grasp"), "head_init": ("torch", "zero"),
+                   "loss": ("mse", "smooth_l1"), "width_loss": WIDTH_LOSSES, "head_init": ("torch", "zero"),
                    "split": ("auto", "image", "object", "fixed", "cv"),
                    "augment": ("quarter_zoom", "affine"), "tta": tuple(TTA_GROUPS),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),
@@ -241,6 +243,12 @@ class TrainConfig:
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')}: {getattr(self, name)!r} is not one of {allowed}")
+        if self.width_loss == "grasp_log" and not self.model.startswith("hrgnet"):
+            raise ValueError(f"--width-loss grasp_log needs a model with a log width map (the hrgnet_* "
+                             f"models); {self.model!r} has only the linear one")
+        if self.width_loss == "grasp_log" and self.model_overrides.get("width_map", "log") != "log":
+            raise ValueError("--width-loss grasp_log needs the model's width_map 'log', not "
+                             f"{self.model_overrides['width_map']!r}")
         if self.dataset != "synthetic" and not self.data_dir:
             raise ValueError(f"--dataset {self.dataset} needs --data-dir")
         resolve_split(self.dataset, self.split)  # raises naming the splits the dataset has
@@ -289,6 +297,8 @@ class TrainConfig:
         kwargs = dict(self.model_overrides)
         if self.model.startswith("hrgnet") and "layer_fusion" not in kwargs:
             kwargs["layer_fusion"] = self.layer_fusion
+        if self.width_loss == "grasp_log":
+            kwargs.setdefault("width_map", "log")  # the loss reads the log of the model's map
         return kwargs
 
     def to_json(self) -> str:

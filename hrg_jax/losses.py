@@ -1,5 +1,5 @@
 """The training loss of the four maps (paper eq. 2): squared error per pixel, or the authors'
-code's smooth-L1, and where the width map is regressed."""
+code's smooth-L1, and where (and in which units) the width map is regressed."""
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -7,7 +7,12 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 
+from hrg_jax.models.layers import LOG_WIDTH_UNITS
+
 MAPS = ("pos", "cos", "sin", "width")
+# Where the width map is regressed: every pixel (paper eq. 2), the pixels whose Q target is
+# positive, or those in log units (the model's "log" width map, hrg_jax.models.layers).
+WIDTH_LOSSES = ("all", "grasp", "grasp_log")
 
 
 def _pixel_loss(diff: jax.Array, kind: str) -> jax.Array:
@@ -31,8 +36,18 @@ def maps_loss(out: Mapping[str, jax.Array], batch: Mapping[str, jax.Array], kind
               width_loss: str = "all") -> dict[str, jax.Array]:
     """The loss of each map. ``width_loss="grasp"`` regresses the opening only on the pixels
     whose Q target is positive (the only ones the decoder reads it at), instead of on every
-    pixel, where the background's zeros pull the openings of a grasp region's edge down."""
+    pixel, where the background's zeros pull the openings of a grasp region's edge down.
+    ``"grasp_log"`` does so on ln(map) / LOG_WIDTH_UNITS (the model must give a "log" width
+    map, whose log is its head's output): an opening's error counts by its ratio to the label's,
+    as the rectangle metric counts it, instead of in pixels, where small openings regress to the
+    mean."""
     parts = {k: map_loss(out[k], batch[k], kind) for k in MAPS if k != "width"}
-    mask = batch["pos"] > 0 if width_loss == "grasp" else None
-    parts["width"] = map_loss(out["width"], batch["width"], kind, mask)
+    mask = batch["pos"] > 0 if width_loss in ("grasp", "grasp_log") else None
+    if width_loss == "grasp_log":
+        tiny = jnp.float32(1e-30)  # masked-out pixels' targets are 0; their terms are dropped
+        pred = jnp.log(jnp.maximum(out["width"].astype(jnp.float32), tiny)) / LOG_WIDTH_UNITS
+        target = jnp.log(jnp.maximum(batch["width"].astype(jnp.float32), tiny)) / LOG_WIDTH_UNITS
+        parts["width"] = map_loss(pred, jnp.where(mask, target, pred), kind, mask)
+    else:
+        parts["width"] = map_loss(out["width"], batch["width"], kind, mask)
     return parts

@@ -15,6 +15,7 @@ import jax
 from hrg_jax.models.layers import (
     BatchNorm,
     Dtype,
+    WIDTH_MAPS,
     UpsampledConcatConv1x1,
     check_input,
     conv,
@@ -22,6 +23,7 @@ from hrg_jax.models.layers import (
     materialize,
     resize_bilinear,
     split_heads,
+    width_from_log,
 )
 from hrg_jax.models.registry import make_config, register
 
@@ -40,6 +42,9 @@ class HRNetConfig:
     num_blocks: tuple[int, ...] = (4, 4, 4)  # BasicBlocks per branch per module, stage 2..4
     head_channels: int = 19  # last_layer output (HRNet's 19 Cityscapes classes)
     layer_fusion: bool = True  # paper §III-E: concat all branches (True) or branch 0 only
+    # "linear": the width head is the map itself (paper §II-B); "log": the head gives the map's
+    # log in LOG_WIDTH_UNITS and the model returns exp of it (train.py's --width-loss grasp_log).
+    width_map: str = "linear"
     dtype: Dtype | None = None  # compute dtype; parameters stay float32
 
     def __post_init__(self) -> None:
@@ -49,6 +54,8 @@ class HRNetConfig:
                 f"HRNetConfig: need len(num_modules) == len(num_blocks) == len(widths) - 1, got "
                 f"widths={self.widths}, num_modules={self.num_modules}, num_blocks={self.num_blocks}"
             )
+        if self.width_map not in WIDTH_MAPS:
+            raise ValueError(f"HRNetConfig: width_map {self.width_map!r} is not one of {WIDTH_MAPS}")
 
 
 class BasicBlock(nn.Module):
@@ -184,7 +191,8 @@ class HRGNet(nn.Module):
         # heads. Both are linear and each resized pixel's weights sum to one, so the heads
         # go first here, at 1/4 resolution: the same maps, 4 channels resized instead of
         # head_channels and the heads on 16x fewer pixels (docs/PERFORMANCE.md).
-        return split_heads(resize_bilinear(head_maps(x, 1, dtype=d), size))
+        out = split_heads(resize_bilinear(head_maps(x, 1, dtype=d), size))
+        return {**out, "width": width_from_log(out["width"])} if cfg.width_map == "log" else out
 
 
 def _builder(base: HRNetConfig, model: str):  # noqa: ANN202

@@ -13,9 +13,9 @@ from jax import lax
 from hrg_jax.models.conv_ops import Array, Dtype, Padding, conv2d, conv_transpose_subpixel, materialize, pack_kernel
 from hrg_jax.models.resize import fit_to, resize_bilinear
 
-__all__ = ["HEADS", "Array", "Dtype", "Padding", "BatchNorm", "Conv", "ConvParams", "ConvTranspose",
+__all__ = ["HEADS", "LOG_WIDTH_UNITS", "WIDTH_MAPS", "Array", "Dtype", "Padding", "BatchNorm", "Conv", "ConvParams", "ConvTranspose",
            "UpsampledConcatConv1x1", "check_input", "conv", "conv_params", "fit_to", "head_maps", "heads",
-           "materialize", "resize_bilinear", "split_heads", "torch_kernel_init", "zero_heads"]
+           "materialize", "resize_bilinear", "split_heads", "torch_kernel_init", "width_from_log", "zero_heads"]
 
 # PyTorch's default init: kaiming_uniform(a=sqrt(5)) = U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
 torch_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
@@ -235,6 +235,21 @@ def zero_heads(params: Mapping[str, Any]) -> dict[str, Any]:
 
 
 _HEAD_MODULES = frozenset(f"{k}_output" for k in HEADS)
+
+
+# The width map's encodings: "linear", the head is opening / width_scale (paper §II-B); "log",
+# the head is ln(opening / width_scale) / LOG_WIDTH_UNITS and the model returns its exp, the
+# same map. The rectangle metric judges an opening by its ratio to the label's, which the log
+# regresses alike at every size; in units of 4 a pixel's error at an opening of width_scale/4
+# (about the Cornell crops' median) costs the loss what it costs the linear map (docs/RESULTS.md).
+WIDTH_MAPS = ("linear", "log")
+LOG_WIDTH_UNITS = 4.0
+
+
+def width_from_log(raw: Array) -> Array:
+    """The width map of a "log" head: exp(LOG_WIDTH_UNITS * raw), the head clipped to +-20 so
+    that neither the map nor its log overflows float32."""
+    return jnp.exp(LOG_WIDTH_UNITS * jnp.clip(raw, -20.0, 20.0))
 
 
 def split_heads(y: Array) -> dict[str, Array]:
