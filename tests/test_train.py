@@ -303,6 +303,49 @@ def test_width_loss_grasp_regresses_the_opening_only_where_q_is_positive() -> No
         TrainConfig(width_loss="q").validate()
 
 
+def test_width_loss_grasp_log_regresses_the_openings_log_on_a_log_width_map(tiny_synthetic: Path, tmp_path: Path) -> None:
+    """--width-loss grasp_log: ((ln map - ln target) / 4)^2 over the grasp pixels, finite where the
+    targets are 0; the run's HRG-Net gives exp(4 x its width head) (model.json's width_map 'log'),
+    so its weights read by the linear model give the log of its map, and models without it are refused."""
+    import jax
+    import jax.numpy as jnp
+
+    from hrg_jax import models
+    from hrg_jax.losses import maps_loss
+    from hrg_jax.models.layers import width_from_log
+
+    pos = np.zeros((1, 6, 6), np.float32)
+    pos[0, 1:3, 2:4] = 1.0
+    target = {"pos": pos, "cos": pos, "sin": pos, "width": pos * np.float32(0.1)}
+    out = {**target, "width": np.where(pos > 0, 0.2, 0.0).astype(np.float32)}  # twice too wide, 0 elsewhere
+    np.testing.assert_allclose(float(maps_loss(out, target, "mse", "grasp_log")["width"]), (np.log(2) / 4) ** 2, rtol=1e-5)
+    assert float(maps_loss(target, target, "mse", "grasp_log")["width"]) == 0.0
+    # Half or twice the opening cost the same (the pixel loss would charge twice as much for twice).
+    half = {**out, "width": out["width"] / 4}
+    np.testing.assert_allclose(float(maps_loss(half, target, "mse", "grasp_log")["width"]),
+                               float(maps_loss(out, target, "mse", "grasp_log")["width"]), rtol=1e-5)
+    g = jax.grad(lambda w: maps_loss({**out, "width": w}, target, "mse", "grasp_log")["width"])(jnp.asarray(out["width"] + 0.5))
+    assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g)[pos == 0] == 0)
+
+    src, logw = tmp_path / "linear", tmp_path / "log"
+    train(_cfg(tiny_synthetic, src, model="hrgnet_tiny", max_steps=1), quiet=True)
+    res = train(_cfg(tiny_synthetic, logw, model="hrgnet_tiny", width_loss="grasp_log", init_from=str(src),
+                     lr=0.0, max_steps=1), quiet=True)
+    assert np.isfinite(res.loss_history[0])
+    spec, module, variables = models.load_variables(logw)
+    assert spec["overrides"]["width_map"] == "log"
+    _, linear, _ = models.load_variables(src)  # the same network with the linear map
+    x = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (1, 32, 32, spec["input_channels"])).astype(np.float32))
+    a, b = module.apply(variables, x), linear.apply(variables, x)
+    np.testing.assert_allclose(np.asarray(a["width"]), np.asarray(width_from_log(b["width"])), rtol=1e-5)
+    assert_bit_equal([np.asarray(a["pos"])], [np.asarray(b["pos"])])
+    with pytest.raises(ValueError, match="grasp_log needs a model"):
+        _cfg(tiny_synthetic, tmp_path / "bad", width_loss="grasp_log")  # ggcnn
+    with pytest.raises(ValueError, match="width_map 'log'"):
+        _cfg(tiny_synthetic, tmp_path / "bad", model="hrgnet_tiny", width_loss="grasp_log",
+             model_overrides={"width_map": "linear"})
+
+
 def test_lr_warmup_rises_linearly_then_follows_the_schedule() -> None:
     """--lr-warmup W: the lr rises from 0 over the first W of the run's steps, then the schedule
     (cosine: the same decay to 0 at the end; constant: the lr). Without it, the schedules as before."""
