@@ -44,10 +44,9 @@ def maps_loss(out: Mapping[str, jax.Array], batch: Mapping[str, jax.Array], kind
     parts = {k: map_loss(out[k], batch[k], kind) for k in MAPS if k != "width"}
     mask = batch["pos"] > 0 if width_loss in ("grasp", "grasp_log") else None
     if width_loss == "grasp_log":
-        tiny = jnp.float32(1e-30)  # masked-out pixels' targets are 0; their terms are dropped
-        pred = jnp.log(jnp.maximum(out["width"].astype(jnp.float32), tiny)) / LOG_WIDTH_UNITS
-        target = jnp.log(jnp.maximum(batch["width"].astype(jnp.float32), tiny)) / LOG_WIDTH_UNITS
-        parts["width"] = map_loss(pred, jnp.where(mask, target, pred), kind, mask)
+        # Off the grasp pixels the targets are 0: their logs stay finite, and the mask drops them.
+        log = lambda m: jnp.log(jnp.maximum(m.astype(jnp.float32), 1e-30)) / LOG_WIDTH_UNITS  # noqa: E731
+        parts["width"] = map_loss(log(out["width"]), log(batch["width"]), kind, mask)
     else:
         parts["width"] = map_loss(out["width"], batch["width"], kind, mask)
     return parts
