@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import flax
+from flax import traverse_util
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -271,9 +272,11 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
     if restored is None:
         tree = jax.jit(init_fn, out_shardings=placement.replicated)(init_key)
         if cfg.init_from:
-            tree = {**tree, **jax.device_put(pretrained_variables(cfg, tree), placement.replicated)}
+            start, fresh = pretrained_variables(cfg, tree)
+            tree = {**tree, **jax.device_put(start, placement.replicated)}
             if not quiet:
-                print(f"[train] weights from {cfg.init_from}", flush=True)
+                print(f"[train] weights from {cfg.init_from}"
+                      + (f"; {len(fresh)} arrays it lacks start fresh: {', '.join(fresh)}" if fresh else ""), flush=True)
         meta: dict[str, Any] = {"step": 0, "data": train_loader.state(), "history": [], "val": None}
         if not quiet:
             print(f"[train] new run in {workdir}: {cfg.model}, "
@@ -405,23 +408,29 @@ def _precise_bn(module: Any, state: TrainState, train_loader: Any, val_loader: A
     return state, val
 
 
-def pretrained_variables(cfg: TrainConfig, tree: Mapping[str, Any]) -> dict[str, Any]:
-    """{"params", "batch_stats"} of the exported model ``cfg.init_from``, checked against the
-    freshly initialised ``tree``: same model name and every array's path and shape."""
+def pretrained_variables(cfg: TrainConfig, tree: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """({"params", "batch_stats"}, fresh) from the exported model ``cfg.init_from`` and the
+    freshly initialised ``tree``: same model name, every array of the start in the run with its
+    shape; arrays only the run has (layers a model override adds, such as HRG-Net's refine
+    stages) keep their fresh values and are named in ``fresh``."""
     spec, _, variables = models.load_variables(cfg.init_from)
     if spec["model"] != cfg.model:
         raise ValueError(f"--init-from {cfg.init_from}: it holds a {spec['model']} model, this run trains {cfg.model} "
                          "(--init-from '' trains from scratch)")
-    out = {}
+    out, fresh = {}, []
     for part in ("params", "batch_stats"):
         want, have = _flat_shapes(tree[part]), _flat_shapes(variables.get(part, {}))
-        if want != have:
-            diff = sorted(set(want.items()) ^ set(have.items()))[:3]
+        diff = sorted((k, v) for k, v in have.items() if want.get(k) != v)
+        if diff:
             raise ValueError(f"--init-from {cfg.init_from}: its {part} do not match this run's {cfg.model} "
                              f"({models.INPUT_CHANNELS[cfg.input]} input channels, overrides {cfg.model_kwargs()}); "
-                             f"first differences (path, shape): {diff}")
-        out[part] = variables.get(part, {})
-    return out
+                             f"first differences (path, shape in the start; the run's): "
+                             f"{[(k, v, want.get(k)) for k, v in diff[:3]]}")
+        fresh += sorted(f"{part}{k}" for k in set(want) - set(have))
+        flat = traverse_util.flatten_dict(jax.device_get(tree[part]))
+        flat.update(traverse_util.flatten_dict(variables.get(part, {})))
+        out[part] = traverse_util.unflatten_dict(flat)
+    return out, fresh
 
 
 def _flat_shapes(tree: Any) -> dict[str, tuple[int, ...]]:

@@ -272,6 +272,55 @@ def test_init_from_starts_at_the_exported_weights(tiny_synthetic: Path, tmp_path
         train(_cfg(tiny_synthetic, tmp_path / "bad2", input="rgb", init_from=str(src), max_steps=1), quiet=True)
 
 
+def test_refine_stages_start_from_a_base_start_as_its_upsampling_and_run_the_heads_at_full_size(
+        tiny_synthetic: Path, tmp_path: Path) -> None:
+    """HRG-Net's refine stages (model override refine_stages): --init-from a base network loads
+    every array it has and leaves the refine stages fresh, their corrections zero at start (the
+    3x3 convs then change nothing); once a correction is not zero, the 3x3 conv and the input
+    pixels themselves reach the maps at input size."""
+    import jax
+    import jax.numpy as jnp
+
+    from hrg_jax import models
+    from hrg_jax.models.hrgnet import HRNetConfig
+
+    src, ref = tmp_path / "base", tmp_path / "refined"
+    train(_cfg(tiny_synthetic, src, model="hrgnet_tiny", max_steps=1), quiet=True)
+    train(_cfg(tiny_synthetic, ref, model="hrgnet_tiny", init_from=str(src), lr=0.0, max_steps=1,
+               model_overrides={"refine_stages": 2}), quiet=True)
+    _, _, a = models.load_variables(src)
+    spec, module, b = models.load_variables(ref)
+    assert spec["overrides"]["refine_stages"] == 2
+    assert set(b["params"]) - set(a["params"]) == {"refine.0", "refine.1"}
+    for name in a["params"]:
+        assert_bit_equal(jax.tree_util.tree_leaves(a["params"][name]), jax.tree_util.tree_leaves(b["params"][name]))
+    for k in ("refine.0", "refine.1"):
+        assert not np.any(np.asarray(b["params"][k]["out"]["kernel"]))
+    x = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (1, 32, 32, spec["input_channels"])).astype(np.float32))
+    out = module.apply(b, x)
+    assert {k: v.shape for k, v in out.items()} == {k: (1, 32, 32) for k in ("pos", "cos", "sin", "width")}
+
+    def replace(tree: dict, stage: str, layer: str, value: np.ndarray) -> dict:
+        params = {**tree["params"], stage: {**tree["params"][stage], layer: {**tree["params"][stage][layer], "kernel": value}}}
+        return {**tree, "params": params}
+
+    k3 = b["params"]["refine.1"]["conv"]["kernel"]
+    assert_bit_equal([np.asarray(out["pos"])], [np.asarray(module.apply(replace(b, "refine.1", "conv", k3 + 1.0), x)["pos"])])
+    k1 = np.asarray(b["params"]["refine.1"]["out"]["kernel"])
+    live = replace(b, "refine.1", "out", np.random.default_rng(1).normal(size=k1.shape).astype(np.float32))
+    assert not np.array_equal(np.asarray(module.apply(live, x)["pos"]),
+                              np.asarray(module.apply(replace(live, "refine.1", "conv", k3 + 1.0), x)["pos"]))
+    # the input pixel reaches the maps through the last stage's skip: its flip moves the live
+    # network's map at that pixel otherwise than the base's
+    flip = x.at[0, 11, 17].set(1.0 - x[0, 11, 17])
+    moved = [float(np.asarray(module.apply(v, flip)["pos"] - module.apply(v, x)["pos"])[0, 11, 17]) for v in (live, b)]
+    assert abs(moved[0] - moved[1]) > 1e-4
+    with pytest.raises(ValueError, match="do not match"):  # the start has arrays the run lacks
+        train(_cfg(tiny_synthetic, tmp_path / "back", model="hrgnet_tiny", init_from=str(ref), max_steps=1), quiet=True)
+    with pytest.raises(ValueError, match="refine_stages must be"):
+        HRNetConfig(refine_stages=3)
+
+
 def test_width_loss_grasp_regresses_the_opening_only_where_q_is_positive() -> None:
     """--width-loss grasp: the width map's mean error over the pixels with a positive Q target,
     whatever the width map says elsewhere; the default is the paper's mean over every pixel."""

@@ -11,9 +11,11 @@ from typing import Any
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
 
 from hrg_jax.models.layers import (
     BatchNorm,
+    Conv,
     Dtype,
     WIDTH_MAPS,
     UpsampledConcatConv1x1,
@@ -45,6 +47,13 @@ class HRNetConfig:
     # "linear": the width head is the map itself (paper §II-B); "log": the head gives the map's
     # log in LOG_WIDTH_UNITS and the model returns exp of it (train.py's --width-loss grasp_log).
     width_map: str = "linear"
+    # 0: the paper's head (§II-B: last_layer at 1/4 resolution, resized to the input). 1 or 2:
+    # not in the paper: the head's features upsampled 2x per stage and corrected by a 3x3 conv
+    # over them and a finer skip (stage 1: the stem's first conv at 1/2, stage 2: the input),
+    # the correction's last conv zero at start (a pretrained start's maps are kept); the heads
+    # then run at the finest stage's resolution (docs/RESULTS.md "Heads at full resolution").
+    refine_stages: int = 0
+    refine_channels: int = 16  # the 3x3 conv's width in each refine stage
     dtype: Dtype | None = None  # compute dtype; parameters stay float32
 
     def __post_init__(self) -> None:
@@ -56,6 +65,9 @@ class HRNetConfig:
             )
         if self.width_map not in WIDTH_MAPS:
             raise ValueError(f"HRNetConfig: width_map {self.width_map!r} is not one of {WIDTH_MAPS}")
+        if self.refine_stages not in (0, 1, 2) or self.refine_channels < 1:
+            raise ValueError(f"HRNetConfig: refine_stages must be 0, 1 or 2 (the stem's two strides) and "
+                             f"refine_channels positive, got {self.refine_stages} and {self.refine_channels}")
 
 
 class BasicBlock(nn.Module):
@@ -131,6 +143,23 @@ class HRModule(nn.Module):
         return out
 
 
+class RefineStage(nn.Module):
+    """Upsample `x` to `skip`'s size and add a correction from a 3x3 conv over both; the
+    correction's 1x1 output conv starts at zero, so the stage starts as a bilinear upsampling."""
+
+    channels: int
+    dtype: Dtype | None = None
+
+    @nn.compact
+    def __call__(self, x: Array, skip: Array, train: bool) -> Array:
+        d = self.dtype
+        y = resize_bilinear(x, skip.shape[1:3])
+        r = conv(self.channels, 3, bias=False, name="conv", dtype=d)(jnp.concatenate([y, skip.astype(y.dtype)], -1))
+        r = nn.relu(BatchNorm(name="bn", dtype=d)(r, train))
+        r = Conv(y.shape[-1], (1, 1), kernel_init=nn.initializers.zeros, dtype=d, name="out")(r)
+        return y + r
+
+
 def transition(
     xs: list[Array], pre: list[int], cur: list[int], name: str, train: bool, dtype: Dtype | None
 ) -> list[Array]:
@@ -164,10 +193,12 @@ class HRGNet(nn.Module):
         cfg, d = self.config, self.config.dtype
         size = x.shape[1:3]
         x = x.astype(d) if d is not None else x
+        skips = [x]  # the refine stages' skips, finest first: the input, then the stem's 1/2
         # Stem: two 3x3 stride-2 convs (1/4 resolution).
         for k in (1, 2):
             x = conv(cfg.stem_channels, 3, 2, bias=False, name=f"conv{k}", dtype=d)(x)
             x = nn.relu(BatchNorm(name=f"bn{k}", dtype=d)(x, train))
+            skips.append(x)
         # Stage 1: Bottlenecks, the first with a projection shortcut.
         for b in range(cfg.stage1_blocks):
             proj = b == 0 and cfg.stem_channels != 4 * cfg.stage1_planes
@@ -187,10 +218,13 @@ class HRGNet(nn.Module):
         x = UpsampledConcatConv1x1(width, dtype=d, name="last_layer.0")(fused)
         x = nn.relu(BatchNorm(name="last_layer.1", dtype=d)(x, train))
         x = conv(cfg.head_channels, 1, padding=0, name="last_layer.3", dtype=d)(x)
+        for k in range(cfg.refine_stages):  # 1/4 -> 1/2 -> 1/1
+            x = RefineStage(cfg.refine_channels, dtype=d, name=f"refine.{k}")(x, skips[1 - k], train)
         # The authors upsample last_layer's output to the input size, then apply the 1x1
         # heads. Both are linear and each resized pixel's weights sum to one, so the heads
-        # go first here, at 1/4 resolution: the same maps, 4 channels resized instead of
-        # head_channels and the heads on 16x fewer pixels (docs/PERFORMANCE.md).
+        # go first here, at 1/4 resolution (or the last refine stage's): the same maps, 4
+        # channels resized instead of head_channels and the heads on 16x fewer pixels
+        # (docs/PERFORMANCE.md).
         out = split_heads(resize_bilinear(head_maps(x, 1, dtype=d), size))
         return {**out, "width": width_from_log(out["width"])} if cfg.width_map == "log" else out
 
