@@ -28,7 +28,7 @@ from typing import Any
 from hrg_jax.config import FREE_FIELDS, TrainConfig, config_difference, parse_args as parse_train_args
 from hrg_jax.data import registry
 from hrg_jax.evaluate import score_once
-from hrg_jax.grasp import Q_SIGMA, THRESHOLD
+from hrg_jax.grasp import JAW_RATIO, Q_SIGMA, THRESHOLD
 from hrg_jax.runtime import bits_record, configure_xla, use_compile_cache
 from hrg_jax.train import train
 
@@ -120,16 +120,17 @@ def summarise(rows: list[dict[str, Any]], record: dict[str, Any], command: str, 
 
 
 def parse_decodings(items: list[str], tta: str = "none") -> list[dict[str, Any]]:
-    """``q_sigma=0,1,2 threshold=0,0.2 tta=none,d4`` -> every combination, as decode settings
-    (``tta``: the test-time symmetry group of hrg_jax.tta the network's maps are averaged over;
-    when not given, the recipe's own ``tta``)."""
+    """``q_sigma=0,1,2 threshold=0,0.2 jaw=0.5,0.7 tta=none,d4`` -> every combination, as decode
+    settings (``jaw``: a rectangle's jaw over its opening; ``tta``: the test-time symmetry group
+    of hrg_jax.tta the network's maps are averaged over; when not given, the recipe's own ``tta``)."""
     from hrg_jax.tta import GROUPS
 
-    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "tta": [tta]}
+    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "jaw": [JAW_RATIO], "tta": [tta]}
     for item in items:
         name, sep, values = item.partition("=")
         if not sep or name not in axes:
-            raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,..., threshold=V,V,... or tta=G,G,...")
+            raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,..., threshold=V,V,..., jaw=V,V,... "
+                             "or tta=G,G,...")
         if name == "tta":
             bad = [v for v in values.split(",") if v not in GROUPS]
             if bad:
@@ -140,8 +141,8 @@ def parse_decodings(items: list[str], tta: str = "none") -> list[dict[str, Any]]
             axes[name] = [float(v) for v in values.split(",")]
         except ValueError:
             raise SystemExit(f"--decodings {item!r}: the values must be numbers")
-    return [{"q_sigma": q, "threshold": t, "tta": g} for g in axes["tta"] for q in axes["q_sigma"]
-            for t in axes["threshold"]]
+    return [{"q_sigma": q, "threshold": t, "jaw": j, "tta": g} for g in axes["tta"] for q in axes["q_sigma"]
+            for t in axes["threshold"] for j in axes["jaw"]]
 
 
 def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -177,7 +178,7 @@ def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict
         maps = {k: np.concatenate([m[k] for m in maps]) for k in MAPS}
         grasps, valid = np.concatenate(grasps), np.concatenate(valid)
         for d in (d for d in decodings if d["tta"] == group):
-            knobs = {"q_sigma": d["q_sigma"], "threshold": d["threshold"]}
+            knobs = {"q_sigma": d["q_sigma"], "threshold": d["threshold"], "jaw_ratio": d["jaw"]}
             score = jax.jit(lambda m, g, gv, knobs=knobs: grasp_correct(
                 *decode_batch(m, max_grasps=1, width_scale=width_scale, **knobs)[:2], g, gv))
             correct = np.asarray(score(maps, grasps, valid))
@@ -187,16 +188,19 @@ def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict
 
 def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: str = "none") -> None:
     """decode.md / decode.json: top-1 of each decoding, per fold and as mean ± std over folds."""
-    by: dict[tuple[str, float, float], list[dict[str, Any]]] = {}
+    by: dict[tuple[str, float, float, float], list[dict[str, Any]]] = {}
     for r in rows:
-        by.setdefault((r.get("tta", "none"), r["q_sigma"], r["threshold"]), []).append(r)
+        by.setdefault((r.get("tta", "none"), r["q_sigma"], r["threshold"], r.get("jaw", JAW_RATIO)), []).append(r)
     folds = sorted({r["fold"] for r in rows})
-    lines = ["| test-time symmetry | Q, angle smoothing (sigma, input px) | threshold | "
-             + " | ".join(f"fold {k}" for k in folds) + " | mean ± std |", "|---|---:|---:|" + "---:|" * (len(folds) + 1)]
-    for (g, q, t), rs in sorted(by.items(), key=lambda kv: (kv[0][0] != "none", kv[0])):
-        accs = [r["correct"] / r["n_images"] for r in sorted(rs, key=lambda r: r["fold"])]
+    lines = ["| test-time symmetry | Q, angle smoothing (sigma, input px) | threshold | jaw / opening | "
+             + " | ".join(f"fold {k}" for k in folds) + " | crops | mean ± std |",
+             "|---|---:|---:|---:|" + "---:|" * (len(folds) + 2)]
+    for (g, q, t, j), rs in sorted(by.items(), key=lambda kv: (kv[0][0] != "none", kv[0])):
+        rs = sorted(rs, key=lambda r: r["fold"])
+        accs = [r["correct"] / r["n_images"] for r in rs]
         std = statistics.stdev(accs) if len(accs) > 1 else 0.0
-        lines.append(f"| {g} | {q:g} | {t:g} | " + " | ".join(f"{100 * a:.1f}%" for a in accs)
+        lines.append(f"| {g} | {q:g} | {t:g} | {j:g} | " + " | ".join(f"{100 * a:.1f}%" for a in accs)
+                     + f" | {sum(r['correct'] for r in rs)} / {sum(r['n_images'] for r in rs)}"
                      + f" | {100 * statistics.fmean(accs):.1f} ± {100 * std:.1f}% |")
     (out / "decode.json").write_text(json.dumps({"command": command, "rows": rows}, indent=2) + "\n")
     (out / "decode.md").write_text(f"# Decoding on the cv folds\n\n`{command}`\n\n" + "\n".join(lines)
@@ -204,7 +208,7 @@ def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: st
                                    "run once per test-time symmetry group (hrg_jax.tta: none, the image alone; "
                                    "mirror, rot4, d4: the maps averaged over mirrored and turned copies) and its "
                                    f"maps decoded each way (the recipe's: {tta}, sigma {Q_SIGMA:g}, threshold "
-                                   f"{THRESHOLD:g}).\n")
+                                   f"{THRESHOLD:g}, jaw {JAW_RATIO:g} of the opening).\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "e.g. --real cornell=../shared/data/cornell_samples (full frames)")
     ap.add_argument("--decodings", nargs="+", default=None, metavar="NAME=V,V",
                     help="after the folds, score each fold's maps under every combination of decodings, e.g. "
-                         "q_sigma=0,1,2,3 threshold=0,0.2 tta=none,d4: DIR/decode.md")
+                         "q_sigma=0,1,2,3 threshold=0,0.2 jaw=0.5,0.7 tta=none,d4: DIR/decode.md")
     ap.add_argument("--quiet", action="store_true")
     return ap
 

@@ -25,6 +25,9 @@ Q_SIGMA = 2.0
 WIDTH_SIGMA = 1.0
 MIN_DISTANCE = 20
 THRESHOLD = 0.2
+# docs/FACTS.md §1: a decoded rectangle's jaw is half its opening (GG-CNN's and GR-ConvNet's
+# decoders, hence every published Cornell figure); hrg_jax.cv --decodings jaw=... tries others.
+JAW_RATIO = 0.5
 
 Array = Any  # numpy or jax array
 
@@ -188,6 +191,7 @@ def decode_with_scores(
     threshold: float = THRESHOLD,
     width_scale: float = WIDTH_SCALE,
     q_sigma: float = Q_SIGMA,
+    jaw_ratio: float = JAW_RATIO,
 ) -> Decoded:
     """Decode one image's maps [H, W] into its best ``max_grasps`` rectangles (pure, jit/vmap).
 
@@ -195,8 +199,8 @@ def decode_with_scores(
     atan2(sin, cos)/2 of the smoothed maps (smoothing the angle itself breaks at the wrap);
     peaks are local maxima of Q over a (2d+1)^2 window above ``threshold``, taken greedily in
     order of Q with no two closer than ``min_distance`` (Chebyshev). Rectangle length = width
-    map x width_scale, jaw = length / 2. Slots without a peak have ``valid=False``.
-    ``q_sigma``: the Q and angle maps' smoothing (0: none).
+    map x width_scale, jaw = length x ``jaw_ratio`` (1/2). Slots without a peak have
+    ``valid=False``. ``q_sigma``: the Q and angle maps' smoothing (0: none).
     """
     blur = (lambda m: gaussian_blur(m, q_sigma)) if q_sigma > 0 else (lambda m: m.astype(jnp.float32))
     q = blur(pos)
@@ -228,7 +232,7 @@ def decode_with_scores(
     angle = wrap_angle(angle_map.reshape(-1)[idxs])
     valid = jnp.isfinite(best) & jnp.isfinite(length) & jnp.isfinite(angle)
     rects = jnp.stack(
-        [r.astype(jnp.float32), c.astype(jnp.float32), angle, length, length / 2], axis=-1
+        [r.astype(jnp.float32), c.astype(jnp.float32), angle, length, length * jaw_ratio], axis=-1
     )
     rects = jnp.where(valid[:, None], rects, 0.0)
     return Decoded(rects, valid, jnp.where(valid, best, 0.0))

@@ -62,9 +62,12 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
     assert again["accuracy"] == summary["accuracy"]
     assert "mean ± std" in (tmp_path / "out" / "cv.md").read_text()
     # Decodings scored on the same folds: the default one gives evaluate.py's figure exactly.
-    cv.main(argv + ["--decodings", "q_sigma=0,2", "threshold=0,0.2", "tta=none,d4"])
-    both = json.loads((tmp_path / "out" / "decode.json").read_text())["rows"]
-    assert len(both) == 2 * 4 * 2 and {r["tta"] for r in both} == {"none", "d4"}
+    cv.main(argv + ["--decodings", "q_sigma=0,2", "threshold=0,0.2", "jaw=0.5,2", "tta=none,d4"])
+    every = json.loads((tmp_path / "out" / "decode.json").read_text())["rows"]
+    assert len(every) == 2 * 4 * 2 * 2 and {r["tta"] for r in every} == {"none", "d4"}
+    assert {(r["fold"], r["tta"], r["q_sigma"], r["threshold"]) for r in every if r["jaw"] == 2.0} == {
+        (r["fold"], r["tta"], r["q_sigma"], r["threshold"]) for r in every if r["jaw"] == 0.5}
+    both = [r for r in every if r["jaw"] == 0.5]
     rows = [r for r in both if r["tta"] == "none"]
     assert {(r["q_sigma"], r["threshold"]) for r in rows} == {(0.0, 0.0), (0.0, 0.2), (2.0, 0.0), (2.0, 0.2)}
     for r in summary["folds"]:
@@ -73,8 +76,8 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
         # threshold 0 always answers: never fewer correct than a threshold that may answer nothing
         loose = next(d for d in rows if d["fold"] == r["fold"] and (d["q_sigma"], d["threshold"]) == (2.0, 0.0))
         assert loose["n_images"] == r["n_images"] and loose["correct"] >= default["correct"]
-    assert "| none | 2 | 0.2 |" in (tmp_path / "out" / "decode.md").read_text()
-    assert "| d4 | 2 | 0.2 |" in (tmp_path / "out" / "decode.md").read_text()
+    assert "| none | 2 | 0.2 | 0.5 |" in (tmp_path / "out" / "decode.md").read_text()
+    assert "| d4 | 2 | 0.2 | 2 |" in (tmp_path / "out" / "decode.md").read_text()
     # without tta=..., the recipe's own group is decoded (the row that equals the fold table)
     assert {d["tta"] for d in cv.parse_decodings(["q_sigma=0,2"], "d4")} == {"d4"}
     with pytest.raises(SystemExit, match="q_sigma=V"):

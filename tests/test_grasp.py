@@ -20,7 +20,7 @@ from hrg_jax.grasp import (
     rect_to_corners,
     wrap_angle,
 )
-from hrg_jax.metrics import grasp_correct
+from hrg_jax.metrics import grasp_correct, rect_iou
 
 
 def test_wrap_angle_range_and_values() -> None:
@@ -151,6 +151,21 @@ def test_decode_of_encode_single_rect_is_correct(angle: float) -> None:
     np.testing.assert_allclose(pred[0, 3], 45.0, rtol=0.05)
     correct = grasp_correct(pred[None], valid[None], rect[None].astype(np.float32), np.ones((1, 1), bool))
     assert bool(correct[0])
+
+
+def test_decode_jaw_is_the_openings_given_share() -> None:
+    """jaw = opening / 2 by default (the field's decoder); jaw_ratio moves the jaw alone."""
+    rect = np.array([[40.0, 52.0, 0.4, 20.0, 17.0]])  # a small opening with a Cornell-like jaw
+    maps = {k: jnp.asarray(v) for k, v in draw_targets(rect, (96, 112)).items()}
+    half, half_ok = (np.asarray(a) for a in decode(**maps, max_grasps=1))
+    wide, wide_ok = (np.asarray(a) for a in decode(**maps, max_grasps=1, jaw_ratio=0.85))
+    assert half_ok[0] and wide_ok[0]
+    np.testing.assert_allclose(half[0, 4], half[0, 3] / 2, rtol=1e-6)
+    np.testing.assert_allclose(wide[0, 4], wide[0, 3] * 0.85, rtol=1e-6)
+    assert np.array_equal(half[0, :4], wide[0, :4])
+    # the label's jaw is 0.85 of its opening: half of it overlaps the label by about 10/17
+    iou = [float(np.asarray(rect_iou(p[0], rect[0].astype(np.float32)))) for p in (half, wide)]
+    assert iou[0] < 0.65 and iou[1] > 0.85
 
 
 def test_decode_of_encode_multiple_rects_finds_each() -> None:
