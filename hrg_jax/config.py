@@ -92,6 +92,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         # the maps averaged over the 8 turns and mirrors of each image (hrg_jax.tta): chosen on
         # the 5 cv folds, 787 against 774 of 869 crops (docs/RESULTS.md "Test-time symmetry")
         "tta": "d4",
+        # the decoded jaw 0.7 of the opening, not the field's 1/2 (Cornell's hand-drawn jaws
+        # keep 17-21 crop px at every opening): chosen on the 5 cv folds, 804 against 786 of
+        # 869 crops with d4 (docs/RESULTS.md "the decoder's jaw")
+        "jaw_ratio": 0.7,
         "eval_every": 5,
     },
     # Built-in RGB scenes framed like the Cornell crops, for a start of the real-RGB recipes
@@ -141,6 +145,9 @@ class TrainConfig:
     # Width map = gripper opening in pixels / width_scale (docs/FACTS.md §1: 150 at 224 px); a
     # smaller scale at a smaller input keeps the map's values, and so its loss, at the paper's size.
     width_scale: float = 150.0
+    # A decoded rectangle's jaw as a share of its opening (grasp.decode; the field's decoders
+    # draw 1/2); recorded in model.json, so evaluate.py, the predictor and the simulator use it
+    jaw_ratio: float = 0.5
     # Where the width map is regressed: all (every pixel, paper eq. 2) | grasp (only where the Q
     # target is positive, the pixels the decoder reads it at; docs/RESULTS.md) | grasp_log (there,
     # in log units: HRG-Net's "log" width map, hrg_jax.losses)
@@ -256,6 +263,8 @@ class TrainConfig:
         for name in ("image_size", "batch_size", "epochs", "eval_every", "keep", "width_scale", "ensemble"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if not 0 < self.jaw_ratio <= 2:
+            raise ValueError(f"--jaw-ratio must be in (0, 2] (the jaw as a share of the opening), got {self.jaw_ratio}")
         if not 0 <= self.lr_warmup < 1:
             raise ValueError(f"--lr-warmup must be in [0, 1) (a share of the run's steps), got {self.lr_warmup}")
         if not 0 < self.synthetic_height_min < self.synthetic_height_max:

@@ -119,13 +119,14 @@ def summarise(rows: list[dict[str, Any]], record: dict[str, Any], command: str, 
     return summary
 
 
-def parse_decodings(items: list[str], tta: str = "none") -> list[dict[str, Any]]:
+def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO) -> list[dict[str, Any]]:
     """``q_sigma=0,1,2 threshold=0,0.2 jaw=0.5,0.7 tta=none,d4`` -> every combination, as decode
     settings (``jaw``: a rectangle's jaw over its opening; ``tta``: the test-time symmetry group
-    of hrg_jax.tta the network's maps are averaged over; when not given, the recipe's own ``tta``)."""
+    of hrg_jax.tta the network's maps are averaged over; ``tta`` and ``jaw`` when not given: the
+    recipe's own)."""
     from hrg_jax.tta import GROUPS
 
-    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "jaw": [JAW_RATIO], "tta": [tta]}
+    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "jaw": [jaw], "tta": [tta]}
     for item in items:
         name, sep, values = item.partition("=")
         if not sep or name not in axes:
@@ -186,7 +187,8 @@ def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict
     return rows
 
 
-def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: str = "none") -> None:
+def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: str = "none",
+                    jaw: float = JAW_RATIO) -> None:
     """decode.md / decode.json: top-1 of each decoding, per fold and as mean ± std over folds."""
     by: dict[tuple[str, float, float, float], list[dict[str, Any]]] = {}
     for r in rows:
@@ -208,7 +210,7 @@ def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: st
                                    "run once per test-time symmetry group (hrg_jax.tta: none, the image alone; "
                                    "mirror, rot4, d4: the maps averaged over mirrored and turned copies) and its "
                                    f"maps decoded each way (the recipe's: {tta}, sigma {Q_SIGMA:g}, threshold "
-                                   f"{THRESHOLD:g}, jaw {JAW_RATIO:g} of the opening).\n")
+                                   f"{THRESHOLD:g}, jaw {jaw:g} of the opening).\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -243,7 +245,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             raise SystemExit(f"--real {item!r}: expected NAME=DIR with NAME one of {', '.join(registry.real_names())}")
         real[name] = folder
     recipe = parse_train_args(rest)
-    grid = parse_decodings(args.decodings, recipe.tta) if args.decodings else None
+    grid = parse_decodings(args.decodings, recipe.tta, recipe.jaw_ratio) if args.decodings else None
     configs = fold_configs(recipe, args.out, args.folds)
     record = recipe_record(recipe)
     check_recipe(args.out, record)
@@ -257,7 +259,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print((args.out / "cv.md").read_text(), flush=True)
     if grid:
         write_decodings([r for cfg in configs for r in score_decodings(Path(cfg.workdir), grid)], command, args.out,
-                        recipe.tta)
+                        recipe.tta, recipe.jaw_ratio)
         print((args.out / "decode.md").read_text(), flush=True)
     return summary
 

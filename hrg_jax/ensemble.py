@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from hrg_jax import models
+from hrg_jax.grasp import spec_decoding
 from hrg_jax.models.ensemble import combine_variables
 
 # What every member of an ensemble must share: the input it is given and how its maps are read.
-AGREE = ("input", "input_channels", "width_scale", "image_size", "crop", "preprocess", "dataset")
+AGREE = ("input", "input_channels", "image_size", "crop", "preprocess", "dataset")
 
 
 def ensemble_spec(specs: Sequence[Mapping[str, Any]], names: Sequence[str], tta: str | None = None) -> dict[str, Any]:
@@ -31,10 +32,15 @@ def ensemble_spec(specs: Sequence[Mapping[str, Any]], names: Sequence[str], tta:
             if spec.get(key) != first.get(key):
                 raise ValueError(f"ensemble: member {name} has {key} {spec.get(key)!r}, member {names[0]} "
                                  f"{first.get(key)!r}; members must see the same input the same way")
+    for name, spec in zip(names[1:], specs[1:]):  # width_scale, jaw_ratio, with their defaults
+        for key, value in spec_decoding(spec).items():
+            if value != spec_decoding(first)[key]:
+                raise ValueError(f"ensemble: member {name} has {key} {value!r}, member {names[0]} "
+                                 f"{spec_decoding(first)[key]!r}; members must read their maps the same way")
     groups = {s.get("tta", "none") for s in specs}
     if tta is None and len(groups) > 1:
         raise ValueError(f"ensemble: the members' test-time symmetry differs ({sorted(groups)}); choose one with --tta")
-    shared = {k: first[k] for k in AGREE if k in first and k not in ("input", "input_channels", "width_scale")}
+    shared = {k: first[k] for k in AGREE if k in first and k not in ("input", "input_channels")}
     return {**shared, "tta": tta or groups.pop(), "members": list(names),
             "train_samples": first.get("train_samples"), "init_from": first.get("init_from"),
             "step": [s.get("step") for s in specs]}
@@ -61,7 +67,7 @@ def export_ensemble(out: str | Path, members: Sequence[str | Path], names: Seque
     return models.save(out, "ensemble", first["input_channels"], combine_variables(variables),
                        input_mode=first.get("input", "d"),
                        overrides={"members": [{"model": s["model"], "overrides": s["overrides"]} for s in specs]},
-                       width_scale=first.get("width_scale", models.WIDTH_SCALE),
+                       **spec_decoding(first),
                        extra={"source": source or f"hrg_jax.ensemble of {', '.join(names)}", **record})
 
 

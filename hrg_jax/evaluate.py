@@ -24,7 +24,7 @@ from hrg_jax.data import KINDS, has_splits, resolve_split
 from hrg_jax.data.preprocess import frame_record, matched_crop_size, protocol_crop_size
 from hrg_jax.eval_pass import eval_batches
 from hrg_jax.failures import failure_rows
-from hrg_jax.grasp import WIDTH_SCALE, decode_batch
+from hrg_jax.grasp import JAW_RATIO, WIDTH_SCALE, decode_batch, spec_decoding
 from hrg_jax.loading import load_model
 from hrg_jax.losses import MAPS
 from hrg_jax.metrics import grasp_correct
@@ -35,13 +35,15 @@ from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, 
 from hrg_jax.tta import GROUPS as TTA_GROUPS, symmetric_forward
 
 
-def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE, tta: str = "none") -> Any:
+def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE, tta: str = "none",
+                 jaw_ratio: float = JAW_RATIO) -> Any:
     """Jitted `(variables, images) -> (outputs, decoded)` in evaluation mode, the maps averaged
-    over the test-time symmetry group ``tta`` (hrg_jax.tta)."""
+    over the test-time symmetry group ``tta`` (hrg_jax.tta) and read with ``width_scale`` and
+    ``jaw_ratio`` (grasp.decode)."""
 
     def predict(variables: Any, images: jax.Array) -> tuple[dict[str, jax.Array], Any]:
         out = symmetric_forward(lambda x: module.apply(variables, x, train=False), images, tta)
-        return out, decode_batch(out, max_grasps=top_n, width_scale=width_scale)
+        return out, decode_batch(out, max_grasps=top_n, width_scale=width_scale, jaw_ratio=jaw_ratio)
 
     return jax.jit(predict)
 
@@ -60,11 +62,11 @@ def ms_per_image(predict: Any, variables: Any, shape: tuple[int, ...], repeats: 
 
 def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size: int,
              keep_examples: int = 0, width_scale: float = WIDTH_SCALE, failures: bool = False,
-             keep_misses: int = 0, tta: str = "none") -> dict[str, Any]:
+             keep_misses: int = 0, tta: str = "none", jaw_ratio: float = JAW_RATIO) -> dict[str, Any]:
     """Accuracy over a loader; optionally keeps the first examples for figures (and the first
     ``keep_misses`` wrong ones, for a montage), and with ``failures`` one row per image of why
     its top-1 grasp failed (hrg_jax.failures)."""
-    predict = make_predict(module, top_n, width_scale, tta)
+    predict = make_predict(module, top_n, width_scale, tta, jaw_ratio)
     placement = Placement.create(1)
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
     top1, topn, n, empty = 0, 0, 0, 0
@@ -106,13 +108,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     precision, precision_reason = resolve_precision(args.precision)
     module, variables = models.inference_model(spec, module, variables, precision, cfg.image_size)
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
-    width_scale = float(spec.get("width_scale", WIDTH_SCALE))  # the model's own width normalisation
+    decoding = spec_decoding(spec)  # the model's own width normalisation and jaw
+    if args.jaw_ratio is not None:
+        decoding["jaw_ratio"] = args.jaw_ratio
+    width_scale, jaw_ratio = decoding["width_scale"], decoding["jaw_ratio"]
     tta = args.tta or spec.get("tta", "none")  # the model's own test-time symmetry unless overridden
     res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures,
                    width_scale=width_scale, failures=args.failures or bool(args.montage), keep_misses=args.montage,
-                   tta=tta)
+                   tta=tta, jaw_ratio=jaw_ratio)
     channels = int(spec["input_channels"])
-    ms = ms_per_image(make_predict(module, args.top_n, width_scale, tta), variables,
+    ms = ms_per_image(make_predict(module, args.top_n, width_scale, tta, jaw_ratio), variables,
                       (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or _default_out(args.path))
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -122,7 +127,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
         "n_images": res["n_images"], "no_grasp_rate": res["no_grasp_rate"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
         "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
-        "precision": precision, "precision_reason": precision_reason, "tta": tta,
+        "precision": precision, "precision_reason": precision_reason, "tta": tta, "jaw_ratio": jaw_ratio,
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
         "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
         "crop_size": protocol_crop_size(cfg.dataset, cfg.image_size, cfg.crop_size or None),
@@ -280,6 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tta", choices=tuple(TTA_GROUPS), default=None,
                     help="test-time symmetry: the maps averaged over turned and mirrored copies of each image "
                          "(none, mirror, rot4, d4: all 8; default: the model's own, model.json)")
+    ap.add_argument("--jaw-ratio", type=float, default=None,
+                    help="a decoded rectangle's jaw as a share of its opening (default: the model's own, "
+                         "model.json, else the field's 0.5)")
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--figures", type=int, default=0, help="write PNGs of N examples")

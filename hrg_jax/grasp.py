@@ -26,7 +26,8 @@ WIDTH_SIGMA = 1.0
 MIN_DISTANCE = 20
 THRESHOLD = 0.2
 # docs/FACTS.md §1: a decoded rectangle's jaw is half its opening (GG-CNN's and GR-ConvNet's
-# decoders, hence every published Cornell figure); hrg_jax.cv --decodings jaw=... tries others.
+# decoders, hence every published Cornell figure); hrg_jax.cv --decodings jaw=... tries others,
+# and a model records its own (model.json "jaw_ratio", TrainConfig.jaw_ratio).
 JAW_RATIO = 0.5
 
 Array = Any  # numpy or jax array
@@ -236,6 +237,13 @@ def decode_with_scores(
     )
     rects = jnp.where(valid[:, None], rects, 0.0)
     return Decoded(rects, valid, jnp.where(valid, best, 0.0))
+
+
+def spec_decoding(spec: Any) -> dict[str, float]:
+    """How a model's maps are read, from its model.json: ``width_scale`` and ``jaw_ratio``
+    (models that do not record them: the field's 150 and 1/2)."""
+    return {"width_scale": float(spec.get("width_scale", WIDTH_SCALE)),
+            "jaw_ratio": float(spec.get("jaw_ratio", JAW_RATIO))}
 
 
 def decode(

@@ -80,6 +80,7 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
     if jax.tree_util.tree_leaves(tree.get("batch_stats", {})):
         variables["batch_stats"] = tree["batch_stats"]
     spec = {"model": cfg.model, "input_channels": channels, "input": cfg.input,
-            "overrides": cfg.model_kwargs(), "width_scale": cfg.width_scale, "tta": cfg.tta, "step": int(step),
+            "overrides": cfg.model_kwargs(), "width_scale": cfg.width_scale,
+            "jaw_ratio": cfg.jaw_ratio, "tta": cfg.tta, "step": int(step),
             "source": f"{sub} checkpoint", "preprocess": workdir_preprocess(path, cfg)}
     return spec, module, variables, cfg

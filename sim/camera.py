@@ -132,6 +132,7 @@ def entropy_look(q: jax.Array, depth: jax.Array, cam_pos: jax.Array, cam_mat: ja
 
 def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int, body: int, *,
                        viewpoint: str = "follow", width_scale: float = hgrasp.WIDTH_SCALE,
+                       jaw_ratio: float = hgrasp.JAW_RATIO,
                        min_distance: int = hgrasp.MIN_DISTANCE,
                        threshold: float = hgrasp.THRESHOLD, level_depth: bool = False,
                        grasp_height: str = "top", tta: str = "none") -> Perception:
@@ -158,7 +159,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
         depth, cam_pos, cam_mat = obs
         maps = maps_of(depth, net_vars)
         dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
-                           threshold=threshold, width_scale=width_scale)  # the predictor's decoder
+                           threshold=threshold, width_scale=width_scale, jaw_ratio=jaw_ratio)  # the predictor's decoder
         p = plan_from_rect(dec.rects[0], dec.scores[0], dec.valid[0], depth, cam_pos, cam_mat, intr, grasp_height)
         look = p.xyz[:2]
         if viewpoint == "entropy":
@@ -167,6 +168,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
 
     key = (f"network {module!r} intr={intr} cam={cam} body={body} viewpoint={viewpoint} "
            f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}"
+           + ("" if jaw_ratio == hgrasp.JAW_RATIO else f" jaw_ratio={jaw_ratio}")
            + (" level_depth" if level_depth else "") + ("" if grasp_height == "top" else f" grasp_height={grasp_height}")
            + ("" if tta == "none" else f" tta={tta}"))
     return Perception(observe, plan, body, "network", key, maps=maps_of)

@@ -300,6 +300,7 @@ def make_perception(args: SweepConfig, mj: Any, bodies: Any, intr: Any) -> tuple
     if not args.checkpoint:
         raise SystemExit(f"--mode {args.mode} needs --checkpoint DIR (an exported model)")
     import hrg_jax.models as models
+    from hrg_jax.grasp import spec_decoding
 
     predictor = models.load(args.checkpoint)
     spec = predictor.spec
@@ -308,7 +309,7 @@ def make_perception(args: SweepConfig, mj: Any, bodies: Any, intr: Any) -> tuple
                          f"{spec['input_channels']} channels (input {spec.get('input')!r})")
     perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
                                         int(bodies[0]), viewpoint=args.viewpoint, grasp_height=args.grasp_height,
-                                        width_scale=float(spec.get("width_scale", 150.0)),
+                                        **spec_decoding(spec),
                                         tta=str(spec.get("tta", "none")),
                                         level_depth=bool((spec.get("preprocess") or {}).get("level_depth")))
     return perception, predictor.variables, spec

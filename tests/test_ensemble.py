@@ -115,3 +115,9 @@ def test_ensemble_run_trains_each_seed_and_exports_their_mean(tiny_synthetic: Pa
     (ens / "member1" / "model.json").write_text(json.dumps({**spec1, "image_size": 64}))
     with pytest.raises(SystemExit, match="member .*member1 has image_size 64"):
         ensemble_cli.main([str(ens / "member0"), str(ens / "member1"), "--out", str(tmp_path / "bad")])
+    # members read their maps alike: the jaw (model.json "jaw_ratio", 1/2 where absent) goes with
+    # the ensemble; members whose jaws differ are refused
+    assert json.loads((cli / "model.json").read_text())["jaw_ratio"] == 0.5
+    assert ensemble_cli.ensemble_spec([{"jaw_ratio": 0.5}, {}], ["a", "b"], "none")["members"] == ["a", "b"]
+    with pytest.raises(ValueError, match="member b has jaw_ratio 0.7"):
+        ensemble_cli.ensemble_spec([{}, {"jaw_ratio": 0.7}], ["a", "b"], "none")

@@ -87,9 +87,10 @@ def test_evaluate_training_workdir(tmp_path: Path) -> None:
     assert during == exported and during["m_per_px"] == pytest.approx(config_pixel_scale(cfg, tmp_path / "run"))
 
 
-def test_a_models_test_time_symmetry_goes_with_it(tmp_path: Path) -> None:
-    """--tta d4 at training: validation, model.json, evaluate.py's default and the predictor all
-    average the maps over the 8 turned and mirrored copies; --tta overrides it."""
+def test_a_models_test_time_symmetry_and_jaw_go_with_it(tmp_path: Path) -> None:
+    """--tta d4 --jaw-ratio 0.7 at training: validation, model.json, evaluate.py's default and the
+    predictor all average the maps over the 8 turned and mirrored copies and draw a rectangle's
+    jaw at 0.7 of its opening; evaluate.py's --tta and --jaw-ratio override them."""
     from hrg_jax.data import synthetic
     from hrg_jax.predict import GraspPredictor
     from hrg_jax.train import train
@@ -97,20 +98,21 @@ def test_a_models_test_time_symmetry_goes_with_it(tmp_path: Path) -> None:
     data = synthetic.generate(tmp_path / "data", 12, seed=3, rc=synthetic.RenderConfig(size=48, rgb="raycast"),
                               progress=False, workers=1)
     cfg = TrainConfig(model="ggcnn", data_dir=str(data), image_size=32, batch_size=4, epochs=1, lr=1e-3,
-                      workdir=str(tmp_path / "run"), num_workers=0, max_grasps=16, top_n=2, tta="d4")
+                      workdir=str(tmp_path / "run"), num_workers=0, max_grasps=16, top_n=2, tta="d4", jaw_ratio=0.7)
     result = train(cfg, quiet=True)
-    assert json.loads((tmp_path / "run" / "model.json").read_text())["tta"] == "d4"
+    spec = json.loads((tmp_path / "run" / "model.json").read_text())
+    assert spec["tta"] == "d4" and spec["jaw_ratio"] == 0.7
     own = evaluate_main([str(tmp_path / "run"), "--top-n", "2", "--batch-size", "4", "--out", str(tmp_path / "own")])
-    assert own["tta"] == "d4" and own["accuracy"] == pytest.approx(result.val["accuracy"])
+    assert own["tta"] == "d4" and own["jaw_ratio"] == 0.7 and own["accuracy"] == pytest.approx(result.val["accuracy"])
     plain = evaluate_main([str(tmp_path / "run"), "--top-n", "2", "--batch-size", "4", "--tta", "none",
-                           "--out", str(tmp_path / "plain")])
-    assert plain["tta"] == "none" and plain["n_images"] == own["n_images"]
+                           "--jaw-ratio", "0.5", "--out", str(tmp_path / "plain")])
+    assert plain["tta"] == "none" and plain["jaw_ratio"] == 0.5 and plain["n_images"] == own["n_images"]
     # the predictor averages the same way: on a square frame at the network's size its d4 maps
     # are the mean of its plain maps of the 8 turned and mirrored frames, each turned back
     from hrg_jax.tta import GROUPS, transform_images, untransform_maps
 
     pred = GraspPredictor.load(tmp_path / "run")
-    assert pred.tta == "d4"
+    assert pred.tta == "d4" and pred.jaw_ratio == 0.7
     plain_pred = GraspPredictor(pred.module, pred.variables, {**pred.spec, "tta": "none"}, pred.protocol)
     depth = jnp.asarray(np.random.default_rng(0).uniform(0.5, 0.7, (1, 32, 32)), jnp.float32)
     intr = jnp.full((1, 4), jnp.nan)
@@ -124,5 +126,11 @@ def test_a_models_test_time_symmetry_goes_with_it(tmp_path: Path) -> None:
     got = maps(pred, depth)
     for name in got:
         np.testing.assert_allclose(np.asarray(got[name]), np.asarray(want[name]) / 8, atol=1e-5, err_msg=name)
+    # the predictor's rectangles (source pixels) have jaws 0.7 of their openings
+    low = GraspPredictor(pred.module, pred.variables, pred.spec, pred.protocol, threshold=-1.0)
+    out = low._run(low.variables, depth, None, intr, top_k=2)
+    rects, valid = np.asarray(out["rects"][0]), np.asarray(out["valid"][0])
+    assert valid.any() and (rects[valid, 3] > 0).all()
+    np.testing.assert_allclose(rects[valid, 4], 0.7 * rects[valid, 3], rtol=1e-5)
     with pytest.raises(ValueError, match="tta"):
         TrainConfig(tta="d8").validate()
