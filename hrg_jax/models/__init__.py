@@ -2,7 +2,7 @@
 
 Exported model directory (written by `save`, by `python -m hrg_jax.convert` and by training's
 export): DIR/model.json with keys "model", "input_channels", "input", "overrides",
-"width_scale", "source" (plus any extras), and DIR/variables/, an orbax checkpoint of
+"width_scale", "jaw_ratio", "source" (plus any extras), and DIR/variables/, an orbax checkpoint of
 {"params", "batch_stats"}. `load(DIR)` reads it back as a jitted predictor.
 """
 from __future__ import annotations
