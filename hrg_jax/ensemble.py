@@ -32,11 +32,12 @@ def ensemble_spec(specs: Sequence[Mapping[str, Any]], names: Sequence[str], tta:
             if spec.get(key) != first.get(key):
                 raise ValueError(f"ensemble: member {name} has {key} {spec.get(key)!r}, member {names[0]} "
                                  f"{first.get(key)!r}; members must see the same input the same way")
-    for name, spec in zip(names[1:], specs[1:]):  # width_scale, jaw_ratio, with their defaults
+    want = spec_decoding(first)  # width_scale, jaw_ratio, with their defaults
+    for name, spec in zip(names[1:], specs[1:]):
         for key, value in spec_decoding(spec).items():
-            if value != spec_decoding(first)[key]:
+            if value != want[key]:
                 raise ValueError(f"ensemble: member {name} has {key} {value!r}, member {names[0]} "
-                                 f"{spec_decoding(first)[key]!r}; members must read their maps the same way")
+                                 f"{want[key]!r}; members must read their maps the same way")
     groups = {s.get("tta", "none") for s in specs}
     if tta is None and len(groups) > 1:
         raise ValueError(f"ensemble: the members' test-time symmetry differs ({sorted(groups)}); choose one with --tta")

@@ -63,7 +63,8 @@ class GraspPredictor:
         self.frame_windows = bool(frame_windows)
         self._by_shape: dict[tuple[int, int], GraspPredictor] = {}
         # how the maps are read (model.json; the field's 150 and 1/2 where it does not say)
-        self.width_scale, self.jaw_ratio = hgrasp.spec_decoding(spec).values()
+        decoding = hgrasp.spec_decoding(spec)
+        self.width_scale, self.jaw_ratio = decoding["width_scale"], decoding["jaw_ratio"]
         self.tta = str(self.spec.get("tta", "none"))  # the model's test-time symmetry (hrg_jax.tta)
         check_group(self.tta)
         self._run = jax.jit(self._arrays_fn, static_argnames=("top_k", "with_maps"))
