@@ -84,7 +84,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         # builtin_rgb); chosen on the 5 cv folds (docs/RESULTS.md)
         "init_from": "builtin-rgb",
         "batch_size": 16,
-        "epochs": 60,
+        # 80 epochs, not 60: chosen on the 5 cv folds, 811 against 804 of 869 crops with d4
+        # and jaw 0.7 (docs/RESULTS.md "A longer schedule")
+        "epochs": 80,
         "lr": 2e-3,
         "lr_schedule": "cosine",
         "weight_decay": 1e-4,
