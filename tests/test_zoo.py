@@ -31,7 +31,7 @@ def temp_zoo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def test_a_model_by_name_everywhere_a_path_goes(converted_ggcnn: Path, jacquard_dir: Path, temp_zoo: Path,
-                                                 tmp_path: Path) -> None:
+                                                 tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """`add` stores float16 parameters and a card; the name then loads (models, the loading core,
     the predictor, evaluate.py) to exactly the rounded weights, and `score` records the figure
     evaluate.py gives by name; a wrong name lists the names."""
@@ -40,8 +40,13 @@ def test_a_model_by_name_everywhere_a_path_goes(converted_ggcnn: Path, jacquard_
     from hrg_jax.predict import GraspPredictor
     from hrg_jax.zoo.__main__ import add, listing, score
 
+    import hrg_jax.zoo.__main__ as zoo_cli
+
+    # the card's commit is the tree's before `add` writes into the zoo: a clean tree stays clean
+    monkeypatch.setattr(zoo_cli, "_commit", lambda: "abc" + ("-dirty" if any(temp_zoo.iterdir()) else ""))
     info = add("ggcnn-test", str(converted_ggcnn), command="python -m hrg_jax.convert W --model ggcnn --input d",
                description="the released GG-CNN")
+    assert info["made_by"]["commit"] == "abc"
     assert shipped.names() == ["ggcnn-test"] and info["weights"]["sha256"] == shipped.sha256(temp_zoo / "ggcnn-test" / shipped.WEIGHTS)
     assert info["weights"]["storage"] == {"params": "float16", "batch_stats": "float32"}
     _, _, original = models.load_variables(converted_ggcnn)

@@ -63,6 +63,7 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
     if out.exists() and not replace:
         raise SystemExit(f"hrg_jax/zoo/{name} exists: replace a shipped model only deliberately (--replace), "
                          "in a commit that says what changed and by how much")
+    made_at = commit or _commit()  # before this writes into the package's own (tracked) folder
     src = Path(workdir)
     spec, module, variables = models.load_variables(src)
     cfg = load_config(src) if (src / "config.json").is_file() else None
@@ -82,7 +83,7 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
             data["cache_key"] = synthetic_dir(cfg, src.resolve(), generate=False).name
     info = {"name": name, "description": description, "model": spec["model"], "input": spec.get("input"),
             "parameters": models.count(variables["params"]),
-            "made_by": {"command": command, "commit": commit or _commit(), "date": datetime.date.today().isoformat(),
+            "made_by": {"command": command, "commit": made_at, "date": datetime.date.today().isoformat(),
                         **_machine()},
             "config": config, "data": data,
             "weights": {"file": shipped.WEIGHTS, "sha256": shipped.sha256(out / shipped.WEIGHTS),
