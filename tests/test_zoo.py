@@ -38,9 +38,8 @@ def test_a_model_by_name_everywhere_a_path_goes(converted_ggcnn: Path, jacquard_
     from hrg_jax.evaluate import main as evaluate_main
     from hrg_jax.loading import load_model
     from hrg_jax.predict import GraspPredictor
-    from hrg_jax.zoo.__main__ import add, listing, score
-
     import hrg_jax.zoo.__main__ as zoo_cli
+    from hrg_jax.zoo.__main__ import add, listing, score
 
     # the card's commit is the tree's before `add` writes into the zoo: a clean tree stays clean
     monkeypatch.setattr(zoo_cli, "_commit", lambda: "abc" + ("-dirty" if any(temp_zoo.iterdir()) else ""))
