@@ -81,12 +81,16 @@ def run_fold(cfg: TrainConfig, real: dict[str, str], quiet: bool = False) -> dic
         timing.write_text(json.dumps({"train_s": before + time.perf_counter() - t0}) + "\n")  # resumes add up
         if res.interrupted:
             raise SystemExit("[cv] interrupted; rerun the same command to continue")
-    row = score_once(workdir, "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size))
+    # float32 on every CPU: the fold table then agrees with training's validation and the decode
+    # table (evaluate.py's default picks bfloat16 where the CPU has a fast bfloat16 path)
+    f32 = ("--precision", "float32")
+    row = score_once(workdir, "--split", "val", "--top-n", str(cfg.top_n), "--batch-size", str(cfg.batch_size), *f32)
     out = {"fold": cfg.fold, "accuracy": row["accuracy"], "accuracy_topn": row["accuracy_topn"],
            "n_images": row["n_images"], "train_s": json.loads(timing.read_text())["train_s"] if timing.is_file()
            else None, "workdir": str(workdir)}
     for name, folder in real.items():
-        r = score_once(workdir, "--dataset", name, "--data-dir", folder, "--split", "all", out=workdir / f"real_{name}")
+        r = score_once(workdir, "--dataset", name, "--data-dir", folder, "--split", "all", *f32,
+                       out=workdir / f"real_{name}")
         out[f"real_{name}"] = r["accuracy"]
         out[f"real_{name}_n"] = r["n_images"]
     return out

@@ -171,10 +171,13 @@ def _default_out(path: str) -> Path:
 
 def score_once(path: str | Path, *flags: str, out: str | Path | None = None) -> dict[str, Any]:
     """The results.json of ``evaluate.py PATH FLAGS [--out OUT]``, evaluated only where it is not
-    written yet (OUT defaults to PATH), so that grids and folds resume without scoring again."""
+    written yet (OUT defaults to PATH), so that grids and folds resume without scoring again. A
+    results.json of another precision than FLAGS give on this CPU is scored again (the last bits
+    of a bfloat16 pass can move a crop or two)."""
     done = Path(out or path) / "results.json"
-    if not done.is_file():
-        run(build_parser().parse_args([str(path), *flags] + (["--out", str(out)] if out else [])))
+    args = build_parser().parse_args([str(path), *flags] + (["--out", str(out)] if out else []))
+    if not done.is_file() or json.loads(done.read_text()).get("precision") != choose_precision(args.precision)[0]:
+        run(args)
     return json.loads(done.read_text())
 
 

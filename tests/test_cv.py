@@ -61,6 +61,13 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
     assert (tmp_path / "out" / "fold0" / "model.json").stat().st_mtime == mtime
     assert again["accuracy"] == summary["accuracy"]
     assert "mean ± std" in (tmp_path / "out" / "cv.md").read_text()
+    # Folds are scored in float32 on every CPU; a result of another precision is scored again.
+    scored = tmp_path / "out" / "fold0" / "results.json"
+    assert json.loads(scored.read_text())["precision"] == "float32"
+    stale = {**json.loads(scored.read_text()), "precision": "bfloat16", "accuracy": -1.0}
+    scored.write_text(json.dumps(stale))
+    assert cv.main(argv)["accuracy"] == summary["accuracy"]
+    assert json.loads(scored.read_text())["precision"] == "float32"
     # Decodings scored on the same folds: the default one gives evaluate.py's figure exactly.
     cv.main(argv + ["--decodings", "q_sigma=0,2", "threshold=0,0.2", "jaw=0.5,2", "tta=none,d4"])
     every = json.loads((tmp_path / "out" / "decode.json").read_text())["rows"]
