@@ -253,3 +253,28 @@ def test_dataset_writer_round_trip_with_irregular_kinds():
             assert np.all(s["rects"][:, 3] > 0) and np.all(s["rects"][:, 4] > 0)
             n += len(s["rects"])
     assert n > 0
+
+
+def test_exported_objects_load_part_for_part_at_their_size(tmp_path):
+    # a mug (boxes and mesh walls), a capsule and a rock cluster, written as OBJ groups
+    from hrg_jax.world import export
+
+    rows = export.main(["--out", str(tmp_path), "--kinds", "mug,capsule_lying,rock_cluster", "--per-kind", "1",
+                        "--seed", "3"])
+    assert [r["name"] for r in rows] == ["mug_0", "capsule_lying_0", "rock_cluster_0"]
+    lib = {a.name: a for a in meshes.load_mesh_library(tmp_path)}
+    assert sorted(lib) == sorted(r["name"] for r in rows)
+    rng = np.random.default_rng(3)
+    for r in rows:
+        _, parts, height = scenes.make_object(r["kind"], rng, wconfig.SceneConfig())  # the same draws
+        asset = lib[r["name"]]
+        assert asset.convex == "file" and len(asset.parts) == len(parts) == r["parts"]
+        got = [v * asset.size for v in asset.parts]  # the file's own size, metres
+        assert max(v[:, 2].max() for v in got) == pytest.approx(height, abs=1e-5)
+        for v, p in zip(got, parts):
+            want = geometry.hull_mass(export.part_points(p))[0]
+            assert len(v) <= 32 and geometry.hull_mass(v)[0] == pytest.approx(want, rel=1e-3)  # 1 um in the file
+    with pytest.raises(SystemExit, match="per-kind"):
+        export.main(["--out", str(tmp_path), "--per-kind", "0"])
+    with pytest.raises(SystemExit, match="expected all, primitives"):
+        export.main(["--out", str(tmp_path), "--kinds", "teapot"])
