@@ -212,6 +212,10 @@ class TrainConfig:
     # > 0: objects taller than this (mm) are drawn again (SceneConfig.max_height): the flat
     # objects of a real set such as Cornell's (docs/DATA.md); 0: the kinds' own heights
     synthetic_max_height_mm: float = 0.0
+    # > 0: the tallest height (mm) drawn for the flat-topped primitives (box, prism, wedge, L, T;
+    # half heights up to half of it) and the irregular kinds, in place of their 10 cm and 7 cm:
+    # objects as tall as the simulator's household ones (YCB's boxes and bottles stand 14-25 cm)
+    synthetic_tall_mm: float = 0.0
     synthetic_depth: str = "noisy"  # noisy (the sensor model, docs/DATA.md) | perfect
     # m added to each side of a built-in label's opening (capped at the gripper's 8 cm): the
     # open fingers, not the contacts; human labels such as Cornell's are wider (docs/DATA.md)
@@ -288,6 +292,9 @@ class TrainConfig:
         if self.synthetic_max_height_mm and not max(20.0, self.synthetic_min_size_mm) <= self.synthetic_max_height_mm <= 500:
             raise ValueError(f"--synthetic-max-height-mm must be 0 (no limit) or in [20, 500] mm and at least "
                              f"--synthetic-min-size-mm, got {self.synthetic_max_height_mm}")
+        if self.synthetic_tall_mm and not 100 <= self.synthetic_tall_mm <= 300:
+            raise ValueError(f"--synthetic-tall-mm must be 0 (the kinds' own heights) or in [100, 300] mm, "
+                             f"got {self.synthetic_tall_mm}")
         if not 0 <= self.synthetic_tilt_max < 80:
             raise ValueError(f"--synthetic-tilt-max must be in [0, 80) degrees, got {self.synthetic_tilt_max}")
         if self.level_depth and self.input == "rgb":

@@ -41,6 +41,10 @@ def synthetic_dir(cfg: TrainConfig, workdir: Path, generate: bool = True) -> Pat
         size = 1e-3 * cfg.synthetic_min_size_mm
         sc = dataclasses.replace(sc, half_height=(size / 2, sc.half_height[1]), radius=(size / 2, sc.radius[1]),
                                  thickness=(size, sc.thickness[1]), irregular_height=(size, sc.irregular_height[1]))
+    if cfg.synthetic_tall_mm > 0:  # taller objects: upper bounds only, the lower ones kept
+        tall = 1e-3 * cfg.synthetic_tall_mm
+        sc = dataclasses.replace(sc, half_height=(sc.half_height[0], tall / 2),
+                                 irregular_height=(sc.irregular_height[0], tall))
     if cfg.synthetic_max_height_mm > 0:
         sc = dataclasses.replace(sc, max_height=1e-3 * cfg.synthetic_max_height_mm)
     if not generate:

@@ -199,6 +199,11 @@ def test_scale_mode_fixes_pixel_size_across_fields_of_view(tmp_path):
     assert scene["thickness"][0] == scene["irregular_height"][0] == 0.012
     flat = dataclasses.replace(cfg, synthetic_max_height_mm=30.0).validate()
     assert json.loads((synthetic_dir(flat, tmp_path) / "synthetic.json").read_text())["scene"]["max_height"] == 0.03
+    tall = dataclasses.replace(thin, synthetic_tall_mm=160.0).validate()  # upper bounds raised, lower kept
+    scene = json.loads((synthetic_dir(tall, tmp_path) / "synthetic.json").read_text())["scene"]
+    assert scene["half_height"] == [0.006, 0.08] and scene["irregular_height"] == [0.012, 0.16]
+    with pytest.raises(ValueError, match="tall-mm"):
+        TrainConfig(synthetic_tall_mm=50.0).validate()
     # no limit: the key and the saved scene settings of sets made before the field existed
     assert "max_height" not in synthetic.scene_settings(wconfig.SceneConfig())
     quick = TrainConfig(**PRESETS["quick"]).validate()  # the main job's set, as cached since 2026-12-18
