@@ -116,6 +116,44 @@ def plan_from_rect(rect: jax.Array, score: jax.Array, valid: jax.Array, depth: j
     return C.Plan(xyz, psi, opening, jnp.where(ok, score, -1.0), ok)
 
 
+def seen_span(plan: C.Plan, rect: jax.Array, depth: jax.Array, cam_pos: jax.Array, cam_mat: jax.Array,
+              intr: hcam.CameraIntrinsics) -> C.Plan:
+    """``plan`` (from ``rect``) centred on what its fingers would close on: along the opening line
+    through the grasp centre, the run of pixels whose seen surface stands above the pads' lowest
+    point (controller.PAD_BELOW under the planned TCP) and holds the centre; the plan's centre
+    moves to that run's middle and its opening becomes the run's width. A centre on nothing
+    raised keeps the plan; a run that reaches the open hand's span (controller.HAND_OPENING)
+    keeps its centre and gets an opening wider than the hand (the fingers cannot pass it)."""
+    row, col, angle = rect[0], rect[1], rect[2]
+    r0 = jnp.clip(row.astype(jnp.int32), 0, intr.height - 1)
+    c0 = jnp.clip(col.astype(jnp.int32), 0, intr.width - 1)
+    z0 = depth[r0, c0]
+    metre_px = jnp.maximum(z0, 1e-6) / intr.fx  # m a pixel at the seen top
+    n = C.SPAN_SAMPLES
+    half_px = (C.HAND_OPENING / 2) / metre_px
+    offs = jnp.linspace(-1.0, 1.0, 2 * n + 1) * half_px  # px along the opening, centre at index n
+    rows, cols = row - offs * jnp.sin(angle), col + offs * jnp.cos(angle)  # CONTRACTS: (-sin a, cos a)
+    ri = jnp.clip(jnp.round(rows).astype(jnp.int32), 0, intr.height - 1)
+    ci = jnp.clip(jnp.round(cols).astype(jnp.int32), 0, intr.width - 1)
+    zs = depth[ri, ci]
+    inside = (rows >= 0) & (rows <= intr.height - 1) & (cols >= 0) & (cols <= intr.width - 1)
+    height = jax.vmap(lambda r, c, z: pixel_to_world(r, c, z, cam_pos, cam_mat, intr)[2])(
+        ri.astype(jnp.float32), ci.astype(jnp.float32), zs)
+    raised = inside & (zs > 0) & (height > plan.xyz[2] - C.PAD_BELOW)
+    right = jnp.sum(jnp.cumprod(raised[n:].astype(jnp.int32)))  # the centre and the run after it
+    left = jnp.sum(jnp.cumprod(raised[n::-1].astype(jnp.int32)))
+    step = half_px / n
+    width = (left + right - 1) * step * metre_px  # m: the run's samples, half a sample past each end
+    too_wide = (left > n) | (right > n)  # the run reaches the open hand's span
+    shift = (right - left) / 2 * step
+    centre = pixel_to_world(row - shift * jnp.sin(angle), col + shift * jnp.cos(angle), z0, cam_pos, cam_mat, intr)
+    use = plan.valid & raised[n] & ~too_wide
+    xyz = jnp.where(use, centre.at[2].set(plan.xyz[2]), plan.xyz)
+    opening = jnp.where(use, width, plan.opening)
+    opening = jnp.where(plan.valid & raised[n] & too_wide, jnp.maximum(opening, C.HAND_OPENING + metre_px), opening)
+    return plan.replace(xyz=xyz, opening=opening)
+
+
 def entropy_look(q: jax.Array, depth: jax.Array, cam_pos: jax.Array, cam_mat: jax.Array,
                  intr: hcam.CameraIntrinsics) -> jax.Array:
     """--viewpoint entropy: world xy of the Q map's low-entropy, high-quality centroid (the
@@ -135,14 +173,19 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
                        jaw_ratio: float = hgrasp.JAW_RATIO,
                        min_distance: int = hgrasp.MIN_DISTANCE,
                        threshold: float = hgrasp.THRESHOLD, level_depth: bool = False,
-                       grasp_height: str = "top", tta: str = "none") -> Perception:
+                       grasp_height: str = "top", tta: str = "none", candidates: int = 1,
+                       span: bool = False) -> Perception:
     """Depth by mjx.ray -> preprocess -> module.apply(net_vars) -> decode -> world plan;
     ``level_depth`` and ``tta`` (hrg_jax.tta's symmetry group the maps are averaged over) as the
     model was trained (its model.json records); the grasp's height by controller.grasp_height's
-    ``grasp_height`` rule."""
+    ``grasp_height`` rule; ``candidates`` > 1: of that many strongest peaks, the strongest whose
+    opening fits the hand (fitting_plan), not the strongest alone; ``span``: each plan centred on
+    the seen run its fingers close on, its opening that run's width (seen_span), before the fit."""
     if viewpoint not in ("follow", "entropy"):
         raise ValueError(f"viewpoint must be 'follow' or 'entropy', got {viewpoint!r}")
     C.check_grasp_height(grasp_height)  # here, not inside a trace
+    if int(candidates) < 1:
+        raise ValueError(f"candidates must be >= 1, got {candidates}")
     check_group(tta)
     min_distance = pcore.min_distance_for(intr.height, min_distance)  # the predictor's rule
     protocol = sim_protocol(intr.height, level_depth)
@@ -158,9 +201,16 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
     def plan(obs: tuple, params: Any, net_vars: Any) -> tuple[C.Plan, jax.Array]:
         depth, cam_pos, cam_mat = obs
         maps = maps_of(depth, net_vars)
-        dec = pcore.decode(maps, depth.shape, protocol, top_k=1, min_distance=min_distance,
+        dec = pcore.decode(maps, depth.shape, protocol, top_k=candidates, min_distance=min_distance,
                            threshold=threshold, width_scale=width_scale, jaw_ratio=jaw_ratio)  # the predictor's decoder
-        p = plan_from_rect(dec.rects[0], dec.scores[0], dec.valid[0], depth, cam_pos, cam_mat, intr, grasp_height)
+        def one(rect: jax.Array, score: jax.Array, valid: jax.Array) -> C.Plan:
+            p = plan_from_rect(rect, score, valid, depth, cam_pos, cam_mat, intr, grasp_height)
+            return seen_span(p, rect, depth, cam_pos, cam_mat, intr) if span else p
+
+        if candidates == 1:
+            p = one(dec.rects[0], dec.scores[0], dec.valid[0])
+        else:
+            p = fitting_plan(jax.vmap(one)(dec.rects, dec.scores, dec.valid))
         look = p.xyz[:2]
         if viewpoint == "entropy":
             look = entropy_look(maps["pos"], depth, cam_pos, cam_mat, intr)
@@ -170,5 +220,14 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
            f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}"
            + ("" if jaw_ratio == hgrasp.JAW_RATIO else f" jaw_ratio={jaw_ratio}")
            + (" level_depth" if level_depth else "") + ("" if grasp_height == "top" else f" grasp_height={grasp_height}")
-           + ("" if tta == "none" else f" tta={tta}"))
+           + ("" if tta == "none" else f" tta={tta}") + ("" if candidates == 1 else f" candidates={candidates}")
+           + (" span" if span else ""))
     return Perception(observe, plan, body, "network", key, maps=maps_of)
+
+
+def fitting_plan(plans: C.Plan) -> C.Plan:
+    """Of candidate plans [K] (strongest first), the strongest valid one whose opening fits the
+    open hand (controller.HAND_OPENING); where none fits, the strongest."""
+    fits = plans.valid & (plans.opening <= C.HAND_OPENING)
+    k = jnp.where(jnp.any(fits), jnp.argmax(fits), 0)
+    return jax.tree_util.tree_map(lambda x: x[k], plans)

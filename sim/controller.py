@@ -19,6 +19,9 @@ ROUND_RADIUS = 0.04
 ROUND_PROBE = 0.008
 ROUND_MAX_STEP = 0.012
 GRASP_HEIGHTS = ("top", "middle", "round")
+HAND_OPENING = 2 * robot.FINGER_MAX  # m: the widest opening the open hand spans
+PAD_BELOW = 0.006  # m: the finger pads' lowest point under the TCP (sim.robot's hand)
+SPAN_SAMPLES = 24  # depth samples to either side of a grasp centre across the open hand (sim.camera.seen_span)
 SAME_TARGET = 0.03  # m: predictions closer than this to the best one are the same target
 
 

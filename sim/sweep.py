@@ -56,6 +56,8 @@ class SweepConfig:
     drift: float = 0.0
     viewpoint: str = "follow"
     grasp_height: str = "round"  # chosen on built-in objects (docs/SIM_TASKS.md)
+    candidates: int = 1
+    span: bool = False
     physics: str = "mjx"
     resolution: int = 64
     seed: int = 0
@@ -79,6 +81,8 @@ class SweepConfig:
                 raise ValueError(f"SweepConfig.{name} {r}: want 0 < LO <= HI (m)")
         if self.grasp_height not in GRASP_HEIGHTS:
             raise ValueError(f"SweepConfig.grasp_height {self.grasp_height!r}: choose from {GRASP_HEIGHTS}")
+        if self.candidates < 1:
+            raise ValueError(f"SweepConfig.candidates {self.candidates}: want >= 1")
 
 
 def parse_args(argv: list[str] | None = None) -> SweepConfig:
@@ -129,6 +133,12 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
                     help="closed/open: where the hand closes below the top the network's view saw "
                          "(sim.controller.grasp_height): 'top' 2 cm below it; 'middle' half its height, "
                          "2-3.5 cm (round objects); 'round' (the default) the middle where the seen top is round, else 2 cm below it")
+    ap.add_argument("--candidates", type=int,
+                    help="closed/open: at each view, of the K strongest peaks the strongest whose opening "
+                         "fits the open hand (8 cm), where one does (default 1: the strongest)")
+    ap.add_argument("--span", action="store_true",
+                    help="closed/open: centre each grasp on the run of seen surface its fingers would close on "
+                         "(along its opening, above the pads' lowest point) and take that run's width as its opening")
     ap.add_argument("--physics", choices=PHYSICS)
     ap.add_argument("--resolution", type=int, help="square depth image (pixels)")
     ap.add_argument("--seed", type=int)
@@ -256,7 +266,7 @@ def run(args: SweepConfig) -> dict[str, Any]:
         "compile_s": compile_s, "trace_s": trace_s, "export_cache": export_cache,
         "physics_steps_per_s": n * cfg.attempts * cfg.episode_steps * cfg.substeps / run_s,
         "move": args.move, "drift": args.drift,
-        "mode": args.mode, "viewpoint": args.viewpoint, "grasp_height": args.grasp_height, "physics": args.physics, "seed": args.seed,
+        "mode": args.mode, "viewpoint": args.viewpoint, "grasp_height": args.grasp_height, "candidates": args.candidates, "span": args.span, "physics": args.physics, "seed": args.seed,
         "objects": args.objects, "kinds": list(cfg.kinds), "grip_force_n": cfg.grip_force,
         "workspace_half": cfg.workspace_half, "start_height": args.start_height, "resolution": args.resolution,
         "episode_physics_steps": cfg.episode_steps * cfg.substeps,
@@ -309,6 +319,7 @@ def make_perception(args: SweepConfig, mj: Any, bodies: Any, intr: Any) -> tuple
                          f"{spec['input_channels']} channels (input {spec.get('input')!r})")
     perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
                                         int(bodies[0]), viewpoint=args.viewpoint, grasp_height=args.grasp_height,
+                                        candidates=args.candidates, span=args.span,
                                         **spec_decoding(spec),
                                         tta=str(spec.get("tta", "none")),
                                         level_depth=bool((spec.get("preprocess") or {}).get("level_depth")))

@@ -41,7 +41,9 @@ def sweep_args(folder: Path) -> Any:
                          f"got task {s.get('task')!r}, mode {s.get('mode')!r}")
     common = dict(checkpoint=s["checkpoint"], objects=s["objects"], workspace_half=s["workspace_half"],
                   start_height=s["start_height"], mode=s["mode"], move=s["move"], drift=s["drift"],
-                  viewpoint=s["viewpoint"], grasp_height=s.get("grasp_height") or "top", physics="native",
+                  viewpoint=s["viewpoint"], grasp_height=s.get("grasp_height") or "top",
+                  candidates=int(s.get("candidates") or 1),
+                  span=bool(s.get("span")), physics="native",
                   resolution=s["resolution"], seed=s["seed"], grip_force=s["grip_force_n"])
     if "objects_dir" in s:
         names = list(dict.fromkeys(n for g in s["groups"] for n in g))  # sweep.object_groups' order

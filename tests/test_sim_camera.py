@@ -153,3 +153,51 @@ def test_network_perception_averages_the_models_symmetry_group() -> None:
     assert np.all(np.isfinite(np.asarray(p1.xyz))) and float(p0.quality) != float(p1.quality)
     with pytest.raises(ValueError, match="d8"):
         cam.network_perception(module, intr, cid, 0, tta="d8")
+
+
+def test_seen_span_centres_the_grasp_on_what_the_fingers_close_on() -> None:
+    """A 3 cm strip of a 4 cm tall top, the network's grasp 1 cm off its middle along the opening:
+    the plan moves to the strip's middle with the strip's width as its opening; a grasp on the
+    bare table keeps its plan; a strip wider than the open hand keeps the centre and gets an
+    opening the hand cannot span (so the fit of --candidates rejects it)."""
+    size = 96
+    intr = cam.intrinsics(size)
+    cam_pos, cam_rot = hcam.topdown_camera((0.0, 0.0, 0.3), yaw=0.0)  # columns grow with world +x
+    cam_pos, cam_rot = jnp.asarray(cam_pos), jnp.asarray(cam_rot)
+    rows, cols = np.mgrid[0:size, 0:size]
+    x = (cols + 0.5 - intr.cx) / intr.fx * 0.26  # world x of each pixel on a top 26 cm below the camera
+
+    def plan_on(strip_lo: float, strip_hi: float, centre_x: float) -> tuple[C.Plan, C.Plan]:
+        depth = jnp.asarray(np.where((x >= strip_lo) & (x <= strip_hi), 0.26, 0.30), jnp.float32)
+        col = intr.cx - 0.5 + centre_x / 0.26 * intr.fx
+        rect = jnp.array([size / 2, col, 0.0, 20.0, 10.0], jnp.float32)  # opening along world x
+        plan = cam.plan_from_rect(rect, jnp.float32(0.9), jnp.bool_(True), depth, cam_pos, cam_rot, intr)
+        return plan, cam.seen_span(plan, rect, depth, cam_pos, cam_rot, intr)
+
+    px = 0.26 / intr.fx  # m a pixel on the top
+    plan, span = plan_on(0.0, 0.03, 0.005)
+    assert abs(float(span.xyz[0]) - 0.015) <= px and abs(float(span.opening) - 0.03) <= 1.5 * px
+    np.testing.assert_array_equal(np.asarray(span.xyz[1:]), np.asarray(plan.xyz[1:]))  # z and y kept
+    table, table_span = plan_on(0.02, 0.05, -0.02)  # centre on the table, 4 cm below the top's level
+    assert float(table.xyz[2]) < 0.02
+    np.testing.assert_array_equal(np.asarray(table_span.xyz), np.asarray(table.xyz))
+    assert float(table_span.opening) == float(table.opening)
+    wide, wide_span = plan_on(-0.06, 0.06, 0.0)
+    np.testing.assert_array_equal(np.asarray(wide_span.xyz), np.asarray(wide.xyz))
+    assert float(wide_span.opening) > C.HAND_OPENING
+
+
+def test_fitting_plan_takes_the_strongest_that_fits_the_hand() -> None:
+    """Of candidates strongest first, the first valid one within the open hand; none: the first."""
+    def plans(openings: list[float], valid: list[bool]) -> C.Plan:
+        k = len(openings)
+        return C.Plan(jnp.arange(3 * k, dtype=jnp.float32).reshape(k, 3), jnp.zeros(k), jnp.asarray(openings),
+                      jnp.linspace(0.9, 0.5, k), jnp.asarray(valid))
+
+    pick = cam.fitting_plan(plans([0.12, 0.05, 0.03], [True, False, True]))
+    assert float(pick.opening) == pytest.approx(0.03) and float(pick.xyz[0]) == 6.0
+    none = cam.fitting_plan(plans([0.12, 0.09], [True, True]))
+    assert float(none.opening) == pytest.approx(0.12) and float(none.xyz[0]) == 0.0
+    with pytest.raises(ValueError, match="candidates"):
+        cam.network_perception(models.get("hrgnet_tiny", input_channels=1), intr=cam.intrinsics(SIZE), cam=0,
+                               body=1, candidates=0)

@@ -34,8 +34,10 @@ def test_validation_suite_totals_resumes_and_guards_its_flags(tmp_path: Path, mo
     stamp = (tmp_path / "box" / "outcomes.csv").stat().st_mtime_ns
     assert validate.main(argv)["successes"] == result["successes"]
     assert (tmp_path / "box" / "outcomes.csv").stat().st_mtime_ns == stamp
-    again = validate.main(argv + ["--", "--grasp-height", "top"])
+    again = validate.main(argv + ["--", "--span", "--candidates", "2"])  # the controller's own options
     assert (tmp_path / "box" / "outcomes.csv").stat().st_mtime_ns != stamp
-    assert again["sweep_flags"] == ["--grasp-height", "top"]
+    assert again["sweep_flags"] == ["--span", "--candidates", "2"]
+    s = json.loads((tmp_path / "box" / "summary.json").read_text())
+    assert s["span"] is True and s["candidates"] == 2
     with pytest.raises(SystemExit, match="--seed after -- would change the suite"):
         validate.main(argv + ["--", "--seed", "1"])
