@@ -122,15 +122,15 @@ def seen_span(plan: C.Plan, rect: jax.Array, depth: jax.Array, cam_pos: jax.Arra
     through the grasp centre, the run of pixels whose seen surface stands above the pads' lowest
     point (controller.PAD_BELOW under the planned TCP) and holds the centre; the plan's centre
     moves to that run's middle and its opening becomes the run's width. A centre on nothing
-    raised keeps the plan; a run that reaches the open hand's span (controller.HAND_OPENING)
-    keeps its centre and gets an opening wider than the hand (the fingers cannot pass it)."""
+    raised keeps the plan; a run wider than the open hand (controller.HAND_OPENING) keeps its
+    centre and gets an opening wider than the hand (the fingers cannot pass it)."""
     row, col, angle = rect[0], rect[1], rect[2]
     r0 = jnp.clip(row.astype(jnp.int32), 0, intr.height - 1)
     c0 = jnp.clip(col.astype(jnp.int32), 0, intr.width - 1)
     z0 = depth[r0, c0]
     metre_px = jnp.maximum(z0, 1e-6) / intr.fx  # m a pixel at the seen top
     n = C.SPAN_SAMPLES
-    half_px = (C.HAND_OPENING / 2) / metre_px
+    half_px = C.HAND_OPENING / metre_px  # a whole hand to either side: a run off the centre still fits
     offs = jnp.linspace(-1.0, 1.0, 2 * n + 1) * half_px  # px along the opening, centre at index n
     rows, cols = row - offs * jnp.sin(angle), col + offs * jnp.cos(angle)  # CONTRACTS: (-sin a, cos a)
     ri = jnp.clip(jnp.round(rows).astype(jnp.int32), 0, intr.height - 1)
@@ -144,7 +144,7 @@ def seen_span(plan: C.Plan, rect: jax.Array, depth: jax.Array, cam_pos: jax.Arra
     left = jnp.sum(jnp.cumprod(raised[n::-1].astype(jnp.int32)))
     step = half_px / n
     width = (left + right - 1) * step * metre_px  # m: the run's samples, half a sample past each end
-    too_wide = (left > n) | (right > n)  # the run reaches the open hand's span
+    too_wide = (width > C.HAND_OPENING) | (left > n) | (right > n)
     shift = (right - left) / 2 * step
     centre = pixel_to_world(row - shift * jnp.sin(angle), col + shift * jnp.cos(angle), z0, cam_pos, cam_mat, intr)
     use = plan.valid & raised[n] & ~too_wide

@@ -21,7 +21,7 @@ ROUND_MAX_STEP = 0.012
 GRASP_HEIGHTS = ("top", "middle", "round")
 HAND_OPENING = 2 * robot.FINGER_MAX  # m: the widest opening the open hand spans
 PAD_BELOW = 0.006  # m: the finger pads' lowest point under the TCP (sim.robot's hand)
-SPAN_SAMPLES = 24  # depth samples to either side of a grasp centre across the open hand (sim.camera.seen_span)
+SPAN_SAMPLES = 48  # depth samples to either side of a grasp centre, a hand's opening each way (sim.camera.seen_span)
 SAME_TARGET = 0.03  # m: predictions closer than this to the best one are the same target
 
 

@@ -10,13 +10,15 @@ is chosen here instead, on built-in objects drawn by fixed seeds:
   the mesh sweeps' 20 N (seed 21): sphere, lying and standing capsule, a U 8-16 cm tall, a box
   12-22 cm tall and 4-8 cm wide, a 4-7 cm box: 192 envs;
 - ``clear``: 32 tables of four (box, sphere, T, standing capsule; seed 23) cleared: objects
-  removed of 128.
+  removed of 128;
+- ``tools``: 16 flat hand tools of the scene world's "tool" kind (scissors, wrenches, clamps;
+  seed 7), as OBJ files, 4 envs each (seed 17): 64 envs.
 
     python -m sim.validate --checkpoint MODEL --resolution 96 --out runs/val/NAME [-- SWEEP FLAGS]
 
 Flags after ``--`` go to every sweep (a controller setting, say). Finished sweeps are read from
 their summary.json, so a killed run goes on where it stopped. The total is the successes over
-all three (448 trials); validation.md holds the table.
+all four parts (512 trials; the first three, 448); validation.md holds the table.
 """
 from __future__ import annotations
 
@@ -30,6 +32,8 @@ from sim.stats import wilson_interval
 
 OBJECT_KINDS = ("blob", "rock", "rock_cluster", "extrusion", "mug", "bowl", "pan", "U")
 OBJECT_SEED, OBJECTS_PER_KIND = 5, 4
+# flat hand tools (the scene world's "tool": scissors, wrenches, clamps), 16 of them
+TOOL_KINDS, TOOL_SEED, TOOLS = ("tool",), 7, 16
 # (suite, sweep, flags): every sweep closed loop on native physics
 SUITES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("objects", "irregular", ("--num-envs", "4", "--seed", "13")),
@@ -44,7 +48,9 @@ SUITES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("kinds", "box", ("--num-envs", "32", "--seed", "21", "--grip-force", "20", "--kinds", "box")),
     ("clear", "tables_of_4", ("--num-envs", "32", "--seed", "23", "--task", "clear", "--objects", "4",
                               "--kinds", "box,sphere,T,capsule_standing")),
+    ("tools", "tools", ("--num-envs", "4", "--seed", "17")),
 )
+PARTS = ("objects", "kinds", "clear", "tools")
 
 
 def _counts(summary: dict[str, Any]) -> tuple[int, int]:
@@ -59,16 +65,18 @@ def run(checkpoint: str, resolution: int, out: Path, sweep_flags: list[str]) -> 
     from hrg_jax.world.export import export_objects
     from sim import sweep
 
-    objects = out / "objects"
-    if not (objects / "objects.json").is_file():
-        export_objects(objects, OBJECT_KINDS, OBJECTS_PER_KIND, OBJECT_SEED)
+    folders = {"objects": (out / "objects", OBJECT_KINDS, OBJECTS_PER_KIND, OBJECT_SEED),
+               "tools": (out / "tool_objects", TOOL_KINDS, TOOLS // len(TOOL_KINDS), TOOL_SEED)}
+    for suite, (folder, kinds, per_kind, seed) in folders.items():
+        if any(row[0] == suite for row in SUITES) and not (folder / "objects.json").is_file():
+            export_objects(folder, kinds, per_kind, seed)
     rows = []
     for suite, name, flags in SUITES:
         where = out / name
         argv = ["--checkpoint", checkpoint, "--resolution", str(resolution), "--physics", "native",
                 "--mode", "closed", *flags, *sweep_flags, "--out", str(where)]
-        if suite == "objects":
-            argv += ["--objects-dir", str(objects)]
+        if suite in folders:
+            argv += ["--objects-dir", str(folders[suite][0])]
         done = where / "summary.json"
         if done.is_file() and json.loads(done.read_text()).get("validate_argv") == argv:
             summary = json.loads(done.read_text())
@@ -80,7 +88,7 @@ def run(checkpoint: str, resolution: int, out: Path, sweep_flags: list[str]) -> 
         rows.append({"suite": suite, "sweep": name, "successes": wins, "trials": n,
                      "per_object": {k: v["successes"] for k, v in summary.get("per_object", {}).items()}})
     total = {s: [sum(r[k] for r in rows if r["suite"] == s) for k in ("successes", "trials")]
-             for s in ("objects", "kinds", "clear")}
+             for s in PARTS if any(r["suite"] == s for r in rows)}
     wins, n = sum(r["successes"] for r in rows), sum(r["trials"] for r in rows)
     result = {"checkpoint": checkpoint, "resolution": resolution, "sweep_flags": sweep_flags, "rows": rows,
               "suites": total, "successes": wins, "trials": n, "ci95": list(wilson_interval(wins, n))}

@@ -26,7 +26,7 @@ def _single(kind: str, seed: int, c: wconfig.SceneConfig = wconfig.SceneConfig()
     return scenes.Scene((o,), c)
 
 
-@pytest.mark.parametrize("kind", wconfig.IRREGULAR_KINDS)
+@pytest.mark.parametrize("kind", wconfig.IRREGULAR_KINDS + wconfig.EXTRA_KINDS)
 def test_kind_builds_within_mjx_limits_and_rests_on_the_table(kind):
     for seed in range(3):
         sc = _single(kind, seed)
@@ -153,6 +153,31 @@ def test_geometric_labels_agree_with_analytic_boxes():
             matched += bool(np.any(same & near & dz))
             total += 1
     assert total > 20 and matched / total >= 0.9, f"{matched}/{total} analytic box grasps matched"
+
+
+def test_tools_are_flat_drawn_only_when_named_and_labelled_on_their_narrow_parts():
+    """The "tool" kind: every variant (scissors, wrench, clamp) 1.2-2.5 cm tall and wider than the
+    hand's narrow grasps; "all" leaves it out (the default data keeps its cache keys), "all,tool"
+    adds it; the labeller grasps a tool mostly across its narrow bar (at most 1.8 cm wide)."""
+    assert "tool" not in wconfig.kinds_from_spec("all") and "tool" not in wconfig.SceneConfig().kinds
+    assert wconfig.kinds_from_spec("all,tool") == wconfig.KINDS + ("tool",)
+    assert wconfig.kinds_from_spec("irregular,box,irregular") == wconfig.IRREGULAR_KINDS + ("box",)
+    with pytest.raises(ValueError, match="hammer"):
+        wconfig.kinds_from_spec("all,hammer")
+    variants, rng = set(), np.random.default_rng(4)
+    for _ in range(12):
+        size, parts, h = scenes.make_object("tool", rng, wconfig.SceneConfig())
+        variants.add(int(size[0]))
+        lo, hi = geometry.parts_bounds(parts)
+        assert 0.012 <= h <= 0.025 and abs(hi[2] - h) < 1e-9 and abs(lo[2]) < 1e-9
+        assert np.allclose((lo[:2] + hi[:2]) / 2, 0.0, atol=1e-9)  # the footprint centred
+        assert max(hi[:2] - lo[:2]) >= 0.07  # longer than a narrow grasp spans
+    assert variants == {0, 1, 2}
+    for seed in range(3):
+        sc = _single("tool", seed)
+        g = grasps.grasp_candidates(sc)
+        assert len(g) > 0, f"tool seed {seed}: no grasp"
+        assert np.median(g.opening) <= 0.02, f"tool seed {seed}: most grasps not across the bar"
 
 
 def test_default_kinds_include_irregular_and_primitive_draws_are_unchanged():

@@ -13,21 +13,24 @@ def test_validation_suite_totals_resumes_and_guards_its_flags(tmp_path: Path, mo
     # the suite's three parts at the smallest size: two exported objects, one kind, one table of two
     monkeypatch.setattr(validate, "OBJECT_KINDS", ("blob", "U"))
     monkeypatch.setattr(validate, "OBJECTS_PER_KIND", 1)
+    monkeypatch.setattr(validate, "TOOLS", 1)
     monkeypatch.setattr(validate, "SUITES", (
         ("objects", "irregular", ("--num-envs", "1", "--seed", "13")),
         ("kinds", "box", ("--num-envs", "2", "--seed", "21", "--grip-force", "20", "--kinds", "box")),
         ("clear", "tables", ("--num-envs", "1", "--seed", "23", "--task", "clear", "--objects", "2",
                              "--kinds", "box,sphere")),
+        ("tools", "tools", ("--num-envs", "1", "--seed", "17")),
     ))
     argv = ["--checkpoint", "tabletop-depth", "--out", str(tmp_path)]
     result = validate.main(argv)
     rows = {r["sweep"]: r for r in result["rows"]}
     assert (rows["irregular"]["trials"], rows["box"]["trials"], rows["tables"]["trials"]) == (2, 2, 2)
     assert sorted(rows["irregular"]["per_object"]) == ["U_0", "blob_0"]
+    assert list(rows["tools"]["per_object"]) == ["tool_0"] and rows["tools"]["trials"] == 1
     for name, r in rows.items():  # each row is its sweep's own count
         s = json.loads((tmp_path / name / "summary.json").read_text())
         assert r["successes"] == (s["objects_removed"] if name == "tables" else s["successes"])
-    assert result["successes"] == sum(r["successes"] for r in rows.values()) and result["trials"] == 6
+    assert result["successes"] == sum(r["successes"] for r in rows.values()) and result["trials"] == 7
     assert result["suites"]["kinds"] == [rows["box"]["successes"], 2]
     assert "| **all** | |" in (tmp_path / "validation.md").read_text()
     # a finished sweep is read, not run again; one of other flags is run again

@@ -16,6 +16,9 @@ PRIMITIVE_KINDS: tuple[str, ...] = ("box", "capsule_lying", "capsule_standing", 
 IRREGULAR_KINDS: tuple[str, ...] = ("blob", "rock", "rock_cluster", "extrusion", "mug", "bowl",
                                     "pan", "U")
 KINDS: tuple[str, ...] = PRIMITIVE_KINDS + IRREGULAR_KINDS  # every built-in kind (the default)
+# irregular kinds drawn only when named (--synthetic-kinds all,tool): the default data keeps its
+# kinds and cache keys
+EXTRA_KINDS: tuple[str, ...] = ("tool",)
 MESH_KIND = "mesh"
 MAX_HEIGHT_DRAWS = 12  # draws of one object's dimensions under SceneConfig.max_height  # in SceneConfig.kinds: a random mesh of SceneConfig.mesh_dir
 
@@ -77,20 +80,23 @@ class SceneConfig:
 
 def is_kind(kind: str) -> bool:
     """Whether ``kind`` names a built-in kind, 'mesh' or 'mesh:<name>'."""
-    return kind in KINDS or kind == MESH_KIND or kind.startswith(MESH_KIND + ":")
+    return kind in KINDS or kind in EXTRA_KINDS or kind == MESH_KIND or kind.startswith(MESH_KIND + ":")
 
 
 def kinds_from_spec(spec: str, mesh_dir: str | None = None) -> tuple[str, ...]:
     """The scene generator's kinds for ``--synthetic-kinds`` (all | primitives | irregular |
-    meshes | a comma list); ``mesh_dir`` adds its meshes to the named sets."""
+    meshes | a comma list of kinds and of those names, e.g. all,tool); ``mesh_dir`` adds its
+    meshes to the named sets."""
     named = {"all": KINDS, "primitives": PRIMITIVE_KINDS, "irregular": IRREGULAR_KINDS, "meshes": ()}
-    kinds = named[spec] if spec in named else tuple(k.strip() for k in spec.split(",") if k.strip())
-    if mesh_dir and MESH_KIND not in kinds and spec in named:
+    items = [k.strip() for k in spec.split(",") if k.strip()]
+    kinds = tuple(dict.fromkeys(k for item in items for k in (named[item] if item in named else (item,))))
+    if mesh_dir and MESH_KIND not in kinds and any(item in named for item in items):
         kinds = kinds + (MESH_KIND,)
     bad = [k for k in kinds if not is_kind(k)]
     if bad or not kinds:
         raise ValueError(f"--synthetic-kinds {spec!r}: {bad or 'no kinds'}; expected all, primitives, "
-                         f"irregular, meshes (with --synthetic-meshes) or a comma list of {KINDS}")
+                         f"irregular, meshes (with --synthetic-meshes) or a comma list of those and of "
+                         f"{KINDS + EXTRA_KINDS}")
     if any(k.startswith(MESH_KIND) for k in kinds) and not mesh_dir:
         raise ValueError(f"--synthetic-kinds {spec!r} draws user meshes: give --synthetic-meshes DIR")
     return kinds

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrg_jax.world import meshes, shapes
-from hrg_jax.world.scene_config import IRREGULAR_KINDS, KINDS, MAX_HEIGHT_DRAWS, MESH_KIND, PRIMITIVE_KINDS, \
+from hrg_jax.world.scene_config import EXTRA_KINDS, IRREGULAR_KINDS, KINDS, MAX_HEIGHT_DRAWS, MESH_KIND, PRIMITIVE_KINDS, \
     TABLE_TOP_Z, SceneConfig, is_kind
 from hrg_jax.world.geometry import Part, footprint_radius
 from hrg_jax.world.primitives import make_primitive
@@ -58,7 +58,7 @@ def make_object(kind: str, rng: np.random.Generator, c: SceneConfig) -> tuple[tu
     """Random dimensions and parts of one object of ``kind``: (size, parts, height)."""
     if kind in PRIMITIVE_KINDS:
         return make_primitive(kind, rng, c)
-    if kind in IRREGULAR_KINDS or kind.startswith(MESH_KIND + ":"):
+    if kind in IRREGULAR_KINDS or kind in EXTRA_KINDS or kind.startswith(MESH_KIND + ":"):
         return shapes.make_irregular(kind, rng, c)
     raise ValueError(f"unknown object kind {kind!r}; expected one of {KINDS} or 'mesh:<name>'")
 

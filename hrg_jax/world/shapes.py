@@ -13,6 +13,8 @@ so it stays put when dropped. Kinds (config.IRREGULAR_KINDS):
 - bowl: a wide, shallow, slightly flared hollow bowl
 - pan: a shallow dish with a long box handle at rim height
 - U: a U-shaped channel of three boxes
+- tool (config.EXTRA_KINDS: not in "all", drawn only when named): a flat hand tool, a thin
+  bar ending in two rings (scissors), one ring (a wrench) or a V of two arms (a clamp)
 - mesh:<name>: a mesh of meshes.load_mesh_library(SceneConfig.mesh_dir): its OBJ's convex
   groups as they are, else convex-decomposed (hrg_jax.world.meshes)
 """
@@ -186,8 +188,44 @@ def _u(rng: np.random.Generator, c: SceneConfig) -> tuple:
     return (a1, a2, t, 2 * hz), (bar,) + arms, 2 * hz
 
 
+def _moved(parts: tuple[Part, ...], dx: float, dy: float) -> tuple[Part, ...]:
+    """Convex mesh parts translated by (dx, dy) in the object frame."""
+    return tuple(Part("mesh", (), p.pos, vertices=p.vertices + [dx, dy, 0.0]) for p in parts)
+
+
+def _bar(x0: float, y0: float, x1: float, y1: float, width: float, h: float) -> Part:
+    """A flat bar of ``width`` from (x0, y0) to (x1, y1), ``h`` tall, as one convex prism."""
+    d = np.array([x1 - x0, y1 - y0])
+    n = np.array([-d[1], d[0]]) / np.linalg.norm(d) * width / 2
+    a, b = np.array([x0, y0]), np.array([x1, y1])
+    return _prism(np.array([a - n, b - n, b + n, a + n]), 0.0, h)
+
+
+def _tool(rng: np.random.Generator, c: SceneConfig) -> tuple:
+    """size = (variant, bar length, bar width, height): a flat hand tool lying on the table,
+    1.2-2.5 cm tall: a long thin bar (a blade or a handle) ending in two rings side by side
+    (variant 0, scissors), one ring (1, a wrench's eye) or a V of two arms (2, a clamp). Its
+    narrow parts are what a hand can take: the whole tool is wider than the open hand or
+    nearly so, and the rings' holes leave nothing between the fingers."""
+    h = rng.uniform(0.012, 0.025)
+    length, w = rng.uniform(0.07, 0.12), rng.uniform(0.008, 0.018)
+    variant = int(rng.integers(0, 3))
+    parts: tuple[Part, ...] = (_bar(0.0, 0.0, length, 0.0, w, h),)
+    if variant in (0, 1):  # rings of hexagonal wall segments at the bar's -x end
+        r, t = rng.uniform(0.014, 0.022), rng.uniform(0.004, 0.007)
+        ys = (-(r - t / 2), r - t / 2) if variant == 0 else (0.0,)
+        for y in ys:
+            parts += _moved(_ring(6, r, r, t, 0.0, h, 0.0), -r + t / 2, y)
+    else:  # two arms from the bar's end, spread 40-80 degrees
+        arm, spread = rng.uniform(0.04, 0.07), np.radians(rng.uniform(20.0, 40.0))
+        parts += tuple(_bar(0.0, 0.0, -arm * np.cos(spread), s * arm * np.sin(spread), w, h) for s in (-1, 1))
+    pts = np.concatenate([p.vertices for p in parts])
+    mid = (pts[:, :2].min(0) + pts[:, :2].max(0)) / 2  # the footprint's centre at the origin
+    return (float(variant), length, w, h), _moved(parts, -mid[0], -mid[1]), h
+
+
 BUILDERS = {"blob": _blob, "rock": _rock, "rock_cluster": _rock_cluster, "extrusion": _extrusion,
-            "mug": _mug, "bowl": _bowl, "pan": _pan, "U": _u}
+            "mug": _mug, "bowl": _bowl, "pan": _pan, "U": _u, "tool": _tool}
 
 
 def make_irregular(kind: str, rng: np.random.Generator, c: SceneConfig) -> tuple:
