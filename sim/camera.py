@@ -144,7 +144,7 @@ def seen_span(plan: C.Plan, rect: jax.Array, depth: jax.Array, cam_pos: jax.Arra
     left = jnp.sum(jnp.cumprod(raised[n::-1].astype(jnp.int32)))
     step = half_px / n
     width = (left + right - 1) * step * metre_px  # m: the run's samples, half a sample past each end
-    too_wide = (width > C.HAND_OPENING) | (left > n) | (right > n)
+    too_wide = width > C.HAND_OPENING  # a run reaching either end of the samples is wider still
     shift = (right - left) / 2 * step
     centre = pixel_to_world(row - shift * jnp.sin(angle), col + shift * jnp.cos(angle), z0, cam_pos, cam_mat, intr)
     use = plan.valid & raised[n] & ~too_wide

@@ -33,7 +33,7 @@ from sim.stats import wilson_interval
 OBJECT_KINDS = ("blob", "rock", "rock_cluster", "extrusion", "mug", "bowl", "pan", "U")
 OBJECT_SEED, OBJECTS_PER_KIND = 5, 4
 # flat hand tools (the scene world's "tool": scissors, wrenches, clamps), 16 of them
-TOOL_KINDS, TOOL_SEED, TOOLS = ("tool",), 7, 16
+TOOL_SEED, TOOLS = 7, 16
 # (suite, sweep, flags): every sweep closed loop on native physics
 SUITES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("objects", "irregular", ("--num-envs", "4", "--seed", "13")),
@@ -66,7 +66,7 @@ def run(checkpoint: str, resolution: int, out: Path, sweep_flags: list[str]) -> 
     from sim import sweep
 
     folders = {"objects": (out / "objects", OBJECT_KINDS, OBJECTS_PER_KIND, OBJECT_SEED),
-               "tools": (out / "tool_objects", TOOL_KINDS, TOOLS // len(TOOL_KINDS), TOOL_SEED)}
+               "tools": (out / "tool_objects", ("tool",), TOOLS, TOOL_SEED)}
     for suite, (folder, kinds, per_kind, seed) in folders.items():
         if any(row[0] == suite for row in SUITES) and not (folder / "objects.json").is_file():
             export_objects(folder, kinds, per_kind, seed)

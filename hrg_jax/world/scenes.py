@@ -60,7 +60,7 @@ def make_object(kind: str, rng: np.random.Generator, c: SceneConfig) -> tuple[tu
         return make_primitive(kind, rng, c)
     if kind in IRREGULAR_KINDS or kind in EXTRA_KINDS or kind.startswith(MESH_KIND + ":"):
         return shapes.make_irregular(kind, rng, c)
-    raise ValueError(f"unknown object kind {kind!r}; expected one of {KINDS} or 'mesh:<name>'")
+    raise ValueError(f"unknown object kind {kind!r}; expected one of {KINDS + EXTRA_KINDS} or 'mesh:<name>'")
 
 
 def is_clear(xy, radius: float, others, min_gap: float) -> bool:
