@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import shlex
 import statistics
@@ -25,10 +26,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import jax
+
 from hrg_jax.config import FREE_FIELDS, TrainConfig, config_difference, parse_args as parse_train_args
 from hrg_jax.data import registry
 from hrg_jax.evaluate import score_once
-from hrg_jax.grasp import JAW_RATIO, Q_SIGMA, THRESHOLD
+from hrg_jax.grasp import JAW_RATIO, Q_SIGMA, THRESHOLD, decode_batch
+from hrg_jax.metrics import grasp_correct
 from hrg_jax.runtime import bits_record, configure_xla, use_compile_cache
 from hrg_jax.train import train
 
@@ -150,17 +154,25 @@ def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO)
             for t in axes["threshold"] for j in axes["jaw"]]
 
 
+@functools.partial(jax.jit, static_argnames=("q_sigma", "width_scale"))
+def _score_decoding(maps: dict[str, jax.Array], grasps: jax.Array, valid: jax.Array, threshold: jax.Array,
+                    jaw: jax.Array, *, q_sigma: float, width_scale: float) -> jax.Array:
+    """Top-1 correct per image under one decoding. Only the smoothing and the width scale are
+    compiled in: one program serves every threshold and jaw of a grid, fold and symmetry group
+    (their maps have one shape), not one program per cell."""
+    rects, valid_pred = decode_batch(maps, max_grasps=1, width_scale=width_scale, q_sigma=q_sigma,
+                                     threshold=threshold, jaw_ratio=jaw)[:2]
+    return grasp_correct(rects, valid_pred, grasps, valid)
+
+
 def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Top-1 of one fold's final model on its validation fold under each decoding: the network
     runs once per test-time symmetry group, every decoding of a group reads the same maps (the
     exact metric, as evaluate.py)."""
-    import jax
     import numpy as np
 
     from hrg_jax.config import load_config
     from hrg_jax.loading import load_model
-    from hrg_jax.grasp import decode_batch
-    from hrg_jax.metrics import grasp_correct
     from hrg_jax.pipeline import make_split_loader
     from hrg_jax.eval_pass import eval_batches
     from hrg_jax.losses import MAPS
@@ -183,10 +195,8 @@ def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict
         maps = {k: np.concatenate([m[k] for m in maps]) for k in MAPS}
         grasps, valid = np.concatenate(grasps), np.concatenate(valid)
         for d in (d for d in decodings if d["tta"] == group):
-            knobs = {"q_sigma": d["q_sigma"], "threshold": d["threshold"], "jaw_ratio": d["jaw"]}
-            score = jax.jit(lambda m, g, gv, knobs=knobs: grasp_correct(
-                *decode_batch(m, max_grasps=1, width_scale=width_scale, **knobs)[:2], g, gv))
-            correct = np.asarray(score(maps, grasps, valid))
+            correct = np.asarray(_score_decoding(maps, grasps, valid, np.float32(d["threshold"]),
+                                                 np.float32(d["jaw"]), q_sigma=d["q_sigma"], width_scale=width_scale))
             rows.append({**d, "fold": cfg.fold, "correct": int(correct.sum()), "n_images": len(correct)})
     return rows
 

@@ -47,7 +47,8 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
     data = _crops(tmp_path / "crops", [200, 205, 210, 215, 220, 230, 235, 240, 245, 250, 260, 270])
     argv = ["--out", str(tmp_path / "out"), "--folds", "0", "1", "--quiet", "--preset", "cornell_rgb",
             "--data-dir", str(data), "--model", "hrgnet_tiny", "--init-from", "", "--image-size", "32",
-            "--batch-size", "2", "--epochs", "1", "--num-workers", "0"]
+            "--batch-size", "2", "--epochs", "1", "--num-workers", "0",
+            "--tta", "none", "--jaw-ratio", "0.5"]  # scored plain (the decode rows below): d4 traced only there
     summary = cv.main(argv)
     assert [r["fold"] for r in summary["folds"]] == [0, 1] and summary["n_folds"] == 2
     n_val = sum(r["n_images"] for r in summary["folds"])
@@ -93,3 +94,29 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
         cv.main(argv + ["--decodings", "tta=d8"])
     with pytest.raises(SystemExit, match="--fold is set per fold"):
         cv.main(argv + ["--fold", "2"])
+
+
+def test_one_decode_program_scores_every_threshold_and_jaw_as_their_own_programs() -> None:
+    """cv's decode grid compiles only the smoothing in; its threshold and jaw are inputs, and give
+    the counts that a program compiled for each cell gives (random maps, labels near the peaks)."""
+    import jax
+    import jax.numpy as jnp
+
+    from hrg_jax.grasp import decode_batch
+    from hrg_jax.metrics import grasp_correct
+
+    rng = np.random.default_rng(0)
+    maps = {k: jnp.asarray(rng.uniform(0, 1, (12, 32, 32)).astype(np.float32)) for k in ("pos", "width")}
+    maps.update({k: jnp.asarray(rng.normal(size=(12, 32, 32)).astype(np.float32)) for k in ("cos", "sin")})
+    top = np.asarray(decode_batch(maps, max_grasps=1, width_scale=20.0).rects)
+    labels = jnp.asarray(np.repeat(top + rng.normal(scale=1.0, size=top.shape).astype(np.float32), 2, axis=1))
+    valid = jnp.ones(labels.shape[:2], bool)
+    counts = []
+    for threshold, jaw in ((0.2, 0.7), (0.6, 2.0)):
+        own = jax.jit(lambda m, g, gv: grasp_correct(*decode_batch(m, max_grasps=1, width_scale=20.0, q_sigma=2.0,
+                                                                   threshold=threshold, jaw_ratio=jaw)[:2], g, gv))
+        got = cv._score_decoding(maps, labels, valid, np.float32(threshold), np.float32(jaw), q_sigma=2.0,
+                                 width_scale=20.0)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(own(maps, labels, valid)))
+        counts.append(int(np.asarray(got).sum()))
+    assert counts[0] > counts[1]  # a jaw twice the opening misses labels the 0.7 jaw meets
