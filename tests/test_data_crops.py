@@ -202,7 +202,7 @@ def test_preset_and_tiny_train_evaluate_cli(tmp_path: Path) -> None:
     env.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO_ROOT / ".cache" / "jax"))
     subprocess.run([sys.executable, "train.py", "--preset", "cornell_rgb", "--data-dir", str(data), "--workdir",
                     str(work), "--model", "hrgnet_tiny", "--init-from", "", "--image-size", "32", "--batch-size", "2",
-                    "--epochs", "1", "--num-workers", "0"], check=True, cwd=REPO_ROOT, capture_output=True, env=env)
+                    "--epochs", "1", "--num-workers", "0", "--tta", "none"], check=True, cwd=REPO_ROOT, capture_output=True, env=env)
     spec = json.loads((work / "model.json").read_text())
     assert spec["width_scale"] == 75.0  # the preset's, recorded for decoding
     pre = spec["preprocess"]

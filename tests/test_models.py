@@ -101,16 +101,18 @@ def test_zero_heads_start_every_model_at_the_all_zero_maps(name: str, overrides:
     m = models.get(name, 3, **overrides)
     x = jnp.asarray(np.random.default_rng(1).normal(size=(2, 24, 24, 3)), jnp.float32)
     tx = __import__("optax").sgd(0.1)
-    torch_init = init_state(m, tx, jax.random.key(0), 3, 24)
-    zero = init_state(m, tx, jax.random.key(0), 3, 24, "zero")
+    # jitted: one compile each, not op by op (train.py jits it too)
+    torch_init = jax.jit(lambda k: init_state(m, tx, k, 3, 24))(jax.random.key(0))
+    zero = jax.jit(lambda k: init_state(m, tx, k, 3, 24, "zero"))(jax.random.key(0))
+    apply = jax.jit(lambda v: m.apply(v, x, train=False))
     changed = [jax.tree_util.keystr(p) for (p, a), b in zip(jax.tree_util.tree_leaves_with_path(torch_init.params),
                                                            jax.tree_util.tree_leaves(zero.params)) if not np.array_equal(a, b)]
     assert sorted(changed) == sorted(f"['{k}_output']['kernel']" for k in layers.HEADS) or name == "hrgnet_tiny"
     assert len(changed) == 4 and all(c.endswith("_output']['kernel']") for c in changed)
-    out = m.apply({"params": zero.params, "batch_stats": zero.batch_stats}, x, train=False)
+    out = apply({"params": zero.params, "batch_stats": zero.batch_stats})
     assert all(float(jnp.abs(v).max()) == 0.0 for v in out.values())
-    assert any(float(jnp.abs(v).max()) > 0 for v in m.apply({"params": torch_init.params, "batch_stats":
-                                                              torch_init.batch_stats}, x, train=False).values())
+    assert any(float(jnp.abs(v).max()) > 0 for v in apply({"params": torch_init.params, "batch_stats":
+                                                            torch_init.batch_stats}).values())
     with pytest.raises(ValueError, match="zero_heads"):
         models.zero_heads({"conv": {"kernel": jnp.ones(3)}})
 
@@ -296,11 +298,12 @@ def test_upsampled_concat_conv_equals_the_conv_of_the_concatenation() -> None:
         cat = jnp.concatenate([xs[0]] + [resize.resize_bilinear(x, (16, 16)) for x in xs[1:]], axis=-1)
         return layers.conv(7, 1, padding=0, name="c").apply(v, cat)
 
-    np.testing.assert_allclose(np.asarray(layer.apply(v, xs)), np.asarray(reference(v, xs)), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(jax.jit(layer.apply)(v, xs)), np.asarray(jax.jit(reference)(v, xs)),
+                               rtol=1e-5, atol=1e-5)
     # Its written-out gradient against autodiff of the concatenation form.
     probe = jnp.asarray(rng.normal(size=(2, 16, 16, 7)), jnp.float32)
-    got = jax.grad(lambda v, xs: jnp.sum(layer.apply(v, xs) * probe), argnums=(0, 1))(v, xs)
-    ref = jax.grad(lambda v, xs: jnp.sum(reference(v, xs) * probe), argnums=(0, 1))(v, xs)
+    got = jax.jit(jax.grad(lambda v, xs: jnp.sum(layer.apply(v, xs) * probe), argnums=(0, 1)))(v, xs)
+    ref = jax.jit(jax.grad(lambda v, xs: jnp.sum(reference(v, xs) * probe), argnums=(0, 1)))(v, xs)
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4), got, ref)
     # The sum is its own buffer in both passes (layers.materialize): one barrier forward, one
     # on its cotangent.
@@ -332,7 +335,7 @@ def test_the_four_heads_run_as_one_conv_with_the_parameters_and_init_of_four() -
 def test_save_and_load_roundtrip(tmp_path) -> None:
     m = models.get("hrgnet_tiny", 1, layer_fusion=False)
     x = jnp.asarray(np.random.default_rng(6).normal(size=(1, 32, 32, 1)), jnp.float32)
-    v = m.init(jax.random.key(1), x)
+    v = jax.jit(m.init)(jax.random.key(1), x)
     models.save(tmp_path / "exp", "hrgnet_tiny", 1, v, input_mode="d", overrides={"layer_fusion": False})
     spec = json.loads((tmp_path / "exp" / "model.json").read_text())
     assert spec["width_scale"] == 150.0 and spec["overrides"] == {"layer_fusion": False}

@@ -82,16 +82,17 @@ def test_packed_variables_give_the_same_bits() -> None:
     x = jnp.asarray(np.random.default_rng(0).normal(size=(1, 64, 64, 1)), jnp.float32)
     for dtype in (None, jnp.bfloat16):
         m = models.get("hrgnet_tiny", input_channels=1, **({"dtype": dtype} if dtype else {}))
-        v = m.init(jax.random.key(1), x, train=False)
+        v = jax.jit(lambda k, m=m: m.init(k, x, train=False))(jax.random.key(1))
         assert "packed" not in v
         packed = models.prepare_inference(m, v, 64)
         assert set(packed) == set(v) | {"packed"}
-        a, b = m.apply(v, x, train=False), m.apply(packed, x, train=False)
+        run = jax.jit(lambda variables, m=m: m.apply(variables, x, train=False))  # one compile, not op by op
+        a, b = run(v), run(packed)
         for key in a:
             assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
     # float32 inference skips the packing (a copy of the kernels): jitted, the same bits as packed
     m = models.get("hrgnet_tiny", input_channels=1)
-    v = m.init(jax.random.key(1), x, train=False)
+    v = jax.jit(lambda k: m.init(k, x, train=False))(jax.random.key(1))
     spec = {"model": "hrgnet_tiny", "input_channels": 1, "overrides": {}}
     module, plain = models.inference_model(spec, m, v, "float32", 64)
     assert "packed" not in plain
@@ -108,8 +109,8 @@ def test_bfloat16_network_stays_close_to_float32() -> None:
     wide = {"stem_channels": 32, "widths": (32, 48, 64, 96), "head_channels": 32}  # every conv on the dot path
     m32 = models.get("hrgnet_tiny", input_channels=1, **wide)
     m16 = models.get("hrgnet_tiny", input_channels=1, dtype=jnp.bfloat16, **wide)
-    v = m32.init(jax.random.key(2), x, train=False)
-    a, b = m32.apply(v, x, train=False), m16.apply(v, x, train=False)
+    v = jax.jit(lambda k: m32.init(k, x, train=False))(jax.random.key(2))  # one compile, not op by op
+    a, b = (jax.jit(lambda v, m=m: m.apply(v, x, train=False))(v) for m in (m32, m16))
     for key in a:
         assert b[key].dtype == jnp.float32
         rms = float(jnp.sqrt(jnp.mean(jnp.square(a[key] - b[key])))) / float(jnp.std(a[key]))
@@ -122,7 +123,7 @@ def test_bfloat16_train_step_follows_float32() -> None:
     x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 64, 64, 1)), jnp.float32)
     m32 = models.get("hrgnet_tiny", input_channels=1)
     m16 = models.get("hrgnet_tiny", input_channels=1, dtype=jnp.bfloat16)
-    v = m32.init(jax.random.key(3), x, train=False)
+    v = jax.jit(lambda k: m32.init(k, x, train=False))(jax.random.key(3))  # one compile, not op by op
 
     def grads(m: object) -> jax.Array:
         def loss(p: dict) -> jax.Array:

@@ -297,7 +297,8 @@ def test_refine_stages_start_from_a_base_start_as_its_upsampling_and_run_the_hea
     for k in ("refine.0", "refine.1"):
         assert not np.any(np.asarray(b["params"][k]["out"]["kernel"]))
     x = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (1, 32, 32, spec["input_channels"])).astype(np.float32))
-    out = module.apply(b, x)
+    apply = jax.jit(module.apply)  # one program for every variant below: one compile, not op by op
+    out = apply(b, x)
     assert {k: v.shape for k, v in out.items()} == {k: (1, 32, 32) for k in ("pos", "cos", "sin", "width")}
 
     def replace(tree: dict, stage: str, layer: str, value: np.ndarray) -> dict:
@@ -305,15 +306,15 @@ def test_refine_stages_start_from_a_base_start_as_its_upsampling_and_run_the_hea
         return {**tree, "params": params}
 
     k3 = b["params"]["refine.1"]["conv"]["kernel"]
-    assert_bit_equal([np.asarray(out["pos"])], [np.asarray(module.apply(replace(b, "refine.1", "conv", k3 + 1.0), x)["pos"])])
+    assert_bit_equal([np.asarray(out["pos"])], [np.asarray(apply(replace(b, "refine.1", "conv", k3 + 1.0), x)["pos"])])
     k1 = np.asarray(b["params"]["refine.1"]["out"]["kernel"])
     live = replace(b, "refine.1", "out", np.random.default_rng(1).normal(size=k1.shape).astype(np.float32))
-    assert not np.array_equal(np.asarray(module.apply(live, x)["pos"]),
-                              np.asarray(module.apply(replace(live, "refine.1", "conv", k3 + 1.0), x)["pos"]))
+    assert not np.array_equal(np.asarray(apply(live, x)["pos"]),
+                              np.asarray(apply(replace(live, "refine.1", "conv", k3 + 1.0), x)["pos"]))
     # the input pixel reaches the maps through the last stage's skip: its flip moves the live
     # network's map at that pixel otherwise than the base's
     flip = x.at[0, 11, 17].set(1.0 - x[0, 11, 17])
-    moved = [float(np.asarray(module.apply(v, flip)["pos"] - module.apply(v, x)["pos"])[0, 11, 17]) for v in (live, b)]
+    moved = [float(np.asarray(apply(v, flip)["pos"] - apply(v, x)["pos"])[0, 11, 17]) for v in (live, b)]
     assert abs(moved[0] - moved[1]) > 1e-4
     with pytest.raises(ValueError, match="do not match"):  # the start has arrays the run lacks
         train(_cfg(tiny_synthetic, tmp_path / "back", model="hrgnet_tiny", init_from=str(ref), max_steps=1), quiet=True)
