@@ -93,3 +93,32 @@ def assert_bit_equal(a: list, b: list) -> None:
     for x, y in zip(a, b):
         assert x.dtype == y.dtype and x.shape == y.shape
         assert np.array_equal(x.view(np.uint8), y.view(np.uint8)), "parameters differ"
+
+
+# HRG_TEST_COMPILE_LOG=FILE: every XLA compile (and persistent-cache load) of this process, one
+# JSON line each with the test that ran it, for finding what the suite's minutes go to
+# (docs/PERFORMANCE.md, "Compile time of the tests"). The CLIs a test starts are not counted.
+_CURRENT_TEST = ["(collection)"]
+
+
+def _log_compile(event: str, secs: float, **kw: object) -> None:
+    if "backend_compile" in event or "cache_retrieval" in event or "jaxpr_trace" in event:
+        import json
+
+        line = {"test": _CURRENT_TEST[0], "event": event.rsplit("/", 1)[-1], "secs": round(secs, 3),
+                "fun": str(kw.get("fun_name", ""))}
+        with open(os.environ["HRG_TEST_COMPILE_LOG"], "a") as f:
+            f.write(json.dumps(line) + "\n")
+
+
+if os.environ.get("HRG_TEST_COMPILE_LOG"):
+    import jax.monitoring
+
+    # once a process: the test modules' `from conftest import ...` loads this file a second time
+    if not getattr(jax.monitoring, "_hrg_compile_log", False):
+        jax.monitoring.register_event_duration_secs_listener(_log_compile)
+        jax.monitoring._hrg_compile_log = True
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    _CURRENT_TEST[0] = item.nodeid  # before its fixtures: a module fixture's compiles count to its first test
