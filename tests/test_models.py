@@ -347,3 +347,25 @@ def test_save_and_load_roundtrip(tmp_path) -> None:
         np.testing.assert_array_equal(np.asarray(out[k]), np.asarray(ref[k]))
     with pytest.raises(FileNotFoundError, match="model.json"):
         models.load(tmp_path)
+
+
+def test_abstract_variables_are_traced_once_and_handed_out_as_copies() -> None:
+    """models.abstract_variables traces a module's init once a process per (module, channels,
+    size); every caller gets its own containers, so one caller's edit reaches no other."""
+    traces = []
+
+    class Counted(nn.Module):
+        width: int = 3
+
+        @nn.compact
+        def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
+            traces.append(x.shape)
+            return nn.Dense(self.width)(x)
+
+    a = models.abstract_variables(Counted(), 2, 8)
+    a["params"]["Dense_0"]["kernel"] = "edited"
+    b = models.abstract_variables(Counted(), 2, 8)
+    assert b["params"]["Dense_0"]["kernel"].shape == (2, 3) and len(traces) == 1
+    models.abstract_variables(Counted(width=4), 2, 8)
+    models.abstract_variables(Counted(), 2, 16)
+    assert len(traces) == 3  # another field or size is traced afresh

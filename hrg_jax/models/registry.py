@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
@@ -54,9 +55,23 @@ def make_config(cls: type[C], base: C, overrides: Mapping[str, Any], model: str)
 
 
 def abstract_variables(module: nn.Module, input_channels: int, image_size: int = 64) -> Any:
-    """Shapes and dtypes of `module.init`'s variables, computed without allocating them."""
+    """Shapes and dtypes of `module.init`'s variables, computed without allocating them. Traced
+    once a process per (module, channels, size): a trace of HRG-Net's init takes 0.3-0.7 s, and
+    loading, checking and restoring a model each asked for it again. Each call gets its own
+    containers (the shape leaves are immutable)."""
+    try:
+        hash(module)
+    except TypeError:  # a module with an unhashable field: traced every time
+        return _abstract_variables(module, input_channels, image_size)
+    return jax.tree_util.tree_map(lambda s: s, _cached_abstract_variables(module, input_channels, image_size))
+
+
+def _abstract_variables(module: nn.Module, input_channels: int, image_size: int) -> Any:
     x = jax.ShapeDtypeStruct((1, image_size, image_size, input_channels), jnp.float32)
     return jax.eval_shape(lambda x: module.init(jax.random.key(0), x, train=False), x)
+
+
+_cached_abstract_variables = functools.lru_cache(maxsize=64)(_abstract_variables)
 
 
 def count(tree: Any) -> int:
