@@ -158,8 +158,8 @@ def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO)
 def _score_decoding(maps: dict[str, jax.Array], grasps: jax.Array, valid: jax.Array, threshold: jax.Array,
                     jaw: jax.Array, *, q_sigma: float, width_scale: float) -> jax.Array:
     """Top-1 correct per image under one decoding. Only the smoothing and the width scale are
-    compiled in: one program serves every threshold and jaw of a grid, fold and symmetry group
-    (their maps have one shape), not one program per cell."""
+    compiled in: one program per smoothing and fold size serves every threshold, jaw and
+    symmetry group of the grid, not one program per cell."""
     rects, valid_pred = decode_batch(maps, max_grasps=1, width_scale=width_scale, q_sigma=q_sigma,
                                      threshold=threshold, jaw_ratio=jaw)[:2]
     return grasp_correct(rects, valid_pred, grasps, valid)

@@ -9,7 +9,8 @@ cd "$ROOT"
 export JAX_COMPILATION_CACHE_DIR="${JAX_COMPILATION_CACHE_DIR:-$ROOT/.cache/jax}"
 # Two workers (pytest-xdist), each running whole test files, so module fixtures are built once:
 # XLA compiles a program on one core, and cold compiles are most of a clean clone's run (2-core
-# EPYC, nothing compiled: 721-1,171 s, 1,434-1,520 s on 2026-12-24 (warm: 682-801 s; where they go: docs/PERFORMANCE.md "Where the cold suite's minutes go"), the machine's speed
-# varying; two files back to back: 154 s against 201 s in one process). HRG_TEST_WORKERS=0 runs in this process; a later -n in the
+# EPYC, nothing compiled: 1,434-1,520 s on 2026-12-24, 682-801 s warm; where they go:
+# docs/PERFORMANCE.md "Where the cold suite's minutes go"; two files back to back: 154 s
+# against 201 s in one process). HRG_TEST_WORKERS=0 runs in this process; a later -n in the
 # arguments wins.
 exec "$ROOT/.venv/bin/python" -m pytest -n "${HRG_TEST_WORKERS:-2}" --dist loadfile "$@"

@@ -97,7 +97,7 @@ def assert_bit_equal(a: list, b: list) -> None:
 
 # HRG_TEST_COMPILE_LOG=FILE: every XLA compile (and persistent-cache load) of this process, one
 # JSON line each with the test that ran it, for finding what the suite's minutes go to
-# (docs/PERFORMANCE.md, "Compile time of the tests"). The CLIs a test starts are not counted.
+# (docs/PERFORMANCE.md, "Where the cold suite's minutes go"). The CLIs a test starts are not counted.
 _CURRENT_TEST = ["(collection)"]
 
 

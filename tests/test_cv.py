@@ -119,4 +119,4 @@ def test_one_decode_program_scores_every_threshold_and_jaw_as_their_own_programs
                                  width_scale=20.0)
         np.testing.assert_array_equal(np.asarray(got), np.asarray(own(maps, labels, valid)))
         counts.append(int(np.asarray(got).sum()))
-    assert counts[0] > counts[1]  # a jaw twice the opening misses labels the 0.7 jaw meets
+    assert counts[0] > counts[1]  # threshold 0.6 and a jaw twice the opening miss labels 0.2 and 0.7 meet
