@@ -132,7 +132,7 @@ def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO)
     settings (``jaw``: a rectangle's jaw over its opening; ``tta``: the test-time symmetry group
     of hrg_jax.tta the network's maps are averaged over; ``tta`` and ``jaw`` when not given: the
     recipe's own)."""
-    from hrg_jax.tta import GROUPS
+    from hrg_jax.tta import GROUPS, check_group
 
     axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "jaw": [jaw], "tta": [tta]}
     for item in items:
@@ -141,9 +141,12 @@ def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO)
             raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,..., threshold=V,V,..., jaw=V,V,... "
                              "or tta=G,G,...")
         if name == "tta":
-            bad = [v for v in values.split(",") if v not in GROUPS]
-            if bad:
-                raise SystemExit(f"--decodings {item!r}: tta groups are {', '.join(GROUPS)}")
+            for v in values.split(","):
+                try:
+                    check_group(v)
+                except ValueError:
+                    raise SystemExit(f"--decodings {item!r}: tta groups are {', '.join(GROUPS)}, "
+                                     "or G@S/S/... (group G at zooms 1, S, S, ...)") from None
             axes[name] = values.split(",")
             continue
         try:
@@ -222,7 +225,8 @@ def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: st
     (out / "decode.md").write_text(f"# Decoding on the cv folds\n\n`{command}`\n\n" + "\n".join(lines)
                                    + "\n\nTop-1 of each fold's final model on its validation fold, the network "
                                    "run once per test-time symmetry group (hrg_jax.tta: none, the image alone; "
-                                   "mirror, rot4, d4: the maps averaged over mirrored and turned copies) and its "
+                                   "mirror, rot4, d4: the maps averaged over mirrored and turned copies; d4_zoom and G@S/S/...: "
+                                   "also magnified copies) and its "
                                    f"maps decoded each way (the recipe's: {tta}, sigma {Q_SIGMA:g}, threshold "
                                    f"{THRESHOLD:g}, jaw {jaw:g} of the opening).\n")
 

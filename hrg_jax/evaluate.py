@@ -287,7 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "float32 (docs/PERFORMANCE.md)")
     ap.add_argument("--tta", choices=tuple(TTA_GROUPS), default=None,
                     help="test-time symmetry: the maps averaged over turned and mirrored copies of each image "
-                         "(none, mirror, rot4, d4: all 8; default: the model's own, model.json)")
+                         "(none, mirror, rot4, d4: all 8; d4_zoom: d4 at zooms 0.9, 1, 1.1, 24 copies; default: "
+                         "the model's own, model.json)")
     ap.add_argument("--jaw-ratio", type=float, default=None,
                     help="a decoded rectangle's jaw as a share of its opening (default: the model's own, "
                          "model.json, else the field's 0.5)")

@@ -88,6 +88,7 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
     assert "| d4 | 2 | 0.2 | 2 |" in (tmp_path / "out" / "decode.md").read_text()
     # without tta=..., the recipe's own group is decoded (the row that equals the fold table)
     assert {d["tta"] for d in cv.parse_decodings(["q_sigma=0,2"], "d4")} == {"d4"}
+    assert [d["tta"] for d in cv.parse_decodings(["tta=d4_zoom,d4@0.8/1.2"])] == ["d4_zoom", "d4@0.8/1.2"]
     with pytest.raises(SystemExit, match="q_sigma=V"):
         cv.main(argv + ["--decodings", "sigma=1"])
     with pytest.raises(SystemExit, match="tta groups are none, mirror, rot4, d4"):

@@ -119,7 +119,7 @@ def test_a_models_test_time_symmetry_and_jaw_go_with_it(tmp_path: Path) -> None:
     maps = lambda p, d: {k[4:]: v for k, v in p._run(p.variables, d, None, intr, top_k=1, with_maps=True).items()
                          if k.startswith("map_")}
     want = None
-    for k, mirror in GROUPS["d4"]:
+    for k, mirror, _ in GROUPS["d4"]:
         moved = transform_images(depth[..., None], k, mirror)[..., 0]
         back = untransform_maps(maps(plain_pred, moved), k, mirror)
         want = back if want is None else {n: want[n] + back[n] for n in back}

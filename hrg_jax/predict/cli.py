@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--image-size", type=int, default=None, help="override the model's recorded input size")
     ap.add_argument("--tta", choices=TTA_GROUPS, default=None,
                     help="test-time symmetry (hrg_jax.tta; default: the model's own, model.json): none runs the "
-                         "network once an image, d4 eight times")
+                         "network once an image, d4 eight times, d4_zoom 24")
     ap.add_argument("--crop-size", type=int, default=None,
                     help="override the recorded window (source px; 0 = the whole image's shorter side)")
     ap.add_argument("--match-scale", action="store_true",
