@@ -11,6 +11,7 @@ from typing import Any
 from hrg_jax.data import registry
 from hrg_jax.data.registry import check_input_mode, resolve_split
 from hrg_jax.world.scene_config import kinds_from_spec
+from hrg_jax.grasp import Q_TARGETS
 from hrg_jax.losses import WIDTH_LOSSES
 from hrg_jax.tta import GROUPS as TTA_GROUPS
 
@@ -159,8 +160,12 @@ class TrainConfig:
     # carry the targets' signal instead of shrinking random maps: the ablation's narrow
     # baselines, docs/RESULTS.md)
     head_init: str = "torch"
+    # Q's target in each label's centre third: "third" fills it with 1 (docs/FACTS.md §1, GG-CNN's
+    # maps); "gaussian", a bump about the label's centre (hrg_jax.grasp.draw_targets)
+    q_target: str = "third"
     # Test-time symmetry (hrg_jax.tta): the maps averaged over turned and mirrored copies of each
-    # image wherever the model is evaluated or used: none | mirror | rot4 | d4 (all 8);
+    # image wherever the model is evaluated or used: none | mirror | rot4 | d4 (all 8) | d4_zoom
+    # (d4 at zooms 0.9, 1, 1.1);
     # recorded in model.json, so evaluate.py and the predictor use it too
     tta: str = "none"
     # > 0: after the last step, every BatchNorm's statistics re-estimated over this many more
@@ -247,7 +252,7 @@ class TrainConfig:
     def validate(self) -> "TrainConfig":
         """Fail early, naming the bad value."""
         choices = {"dataset": registry.names(), "input": ("d", "rgb", "rgbd"),
-                   "loss": ("mse", "smooth_l1"), "width_loss": WIDTH_LOSSES, "head_init": ("torch", "zero"),
+                   "loss": ("mse", "smooth_l1"), "width_loss": WIDTH_LOSSES, "q_target": Q_TARGETS, "head_init": ("torch", "zero"),
                    "split": ("auto", "image", "object", "fixed", "cv"),
                    "augment": ("quarter_zoom", "affine"), "tta": tuple(TTA_GROUPS),
                    "depth": ("perfect", "stereo"), "crop": ("center", "label_center"),

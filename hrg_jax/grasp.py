@@ -85,8 +85,11 @@ def corners_to_rect(corners: Array) -> Array:
 
 
 def _cover(owner: np.ndarray, first: int, row: np.ndarray, col: np.ndarray, angle: np.ndarray,
-           length: np.ndarray, jaw: np.ndarray, height: int, width: int) -> None:
-    """Raise ``owner`` (flat [H*W]) to rectangle number ``first + g`` wherever rectangle g covers."""
+           length: np.ndarray, jaw: np.ndarray, height: int, width: int,
+           peak: np.ndarray | None = None) -> None:
+    """Raise ``owner`` (flat [H*W]) to rectangle number ``first + g`` wherever rectangle g covers;
+    with ``peak`` (flat [H*W]), also raise it to each covering rectangle's Gaussian bump
+    (``draw_targets``' q_target "gaussian")."""
     open_dir = np.stack([-np.sin(angle), np.cos(angle)], axis=1)
     jaw_dir = np.stack([np.cos(angle), np.sin(angle)], axis=1)
     half = np.abs(open_dir) * (length / 6)[:, None] + np.abs(jaw_dir) * (jaw / 2)[:, None]  # bbox half-extent
@@ -110,10 +113,23 @@ def _cover(owner: np.ndarray, first: int, row: np.ndarray, col: np.ndarray, angl
     ri, ci = np.round(row).astype(np.int64), np.round(col).astype(np.int64)
     centre = np.flatnonzero((ri >= 0) & (ri < height) & (ci >= 0) & (ci < width))
     np.maximum.at(owner, ri[centre] * width + ci[centre], first + centre)
+    if peak is not None:
+        # sigma: half the filled extent each way, so Q falls to exp(-2) at the third's edges
+        s_along = np.maximum(length / 12, 0.5)[:, None, None]
+        s_across = np.maximum(jaw / 4, 0.5)[:, None, None]
+        bump = np.exp(-0.5 * ((along / s_along) ** 2 + (across / s_across) ** 2))
+        np.maximum.at(peak, rr[g, i] * width + cc[g, j], bump[g, i, j])
+        dr0, dc0 = ri[centre] - row[centre], ci[centre] - col[centre]
+        a, c = dr0 * open_dir[centre, 0] + dc0 * open_dir[centre, 1], dr0 * jaw_dir[centre, 0] + dc0 * jaw_dir[centre, 1]
+        bump0 = np.exp(-0.5 * ((a / s_along[centre, 0, 0]) ** 2 + (c / s_across[centre, 0, 0]) ** 2))
+        np.maximum.at(peak, ri[centre] * width + ci[centre], bump0)
+
+
+Q_TARGETS = ("third", "gaussian")
 
 
 def draw_targets(
-    rects: np.ndarray, shape: tuple[int, int], width_scale: float = WIDTH_SCALE
+    rects: np.ndarray, shape: tuple[int, int], width_scale: float = WIDTH_SCALE, q_target: str = "third"
 ) -> dict[str, np.ndarray]:
     """Target maps ``pos, cos, sin, width`` (float32 [H, W]) from rectangles ``[G, 5]``.
 
@@ -122,6 +138,11 @@ def draw_targets(
     rectangles overwrite earlier ones. A pixel is filled when its centre lies inside (edges
     included); the centre pixel is always filled, so even a tiny rectangle leaves a peak.
     Non-finite or non-positive rectangles are ignored.
+
+    ``q_target`` "gaussian" (not the paper's): the same pixels filled with the same angle and
+    opening, but Q a Gaussian bump about each rectangle's centre (sigma half the filled extent
+    along and across, so exp(-2) at the third's edges), the largest bump where rectangles
+    overlap: Q peaks where the labels' centres are, not anywhere in the third.
 
     All rectangles at once: each pixel takes the values of the last rectangle that covers it,
     tested over every rectangle's bounding box padded to the largest (a per-rectangle loop
@@ -135,17 +156,22 @@ def draw_targets(
     order = np.flatnonzero(keep)
     if order.size == 0:
         return maps
+    if q_target not in Q_TARGETS:
+        raise ValueError(f"q_target {q_target!r}: expected one of {', '.join(Q_TARGETS)}")
     row, col, angle, length, jaw = rects[order].T
     owner = np.full(height * width, -1, np.int64)  # the last rectangle covering each pixel
+    peak = np.zeros(height * width, np.float64) if q_target == "gaussian" else None
     for start in range(0, order.size, 64):  # chunks bound the padded boxes' memory
         part = slice(start, start + 64)
-        _cover(owner, start, row[part], col[part], angle[part], length[part], jaw[part], height, width)
+        _cover(owner, start, row[part], col[part], angle[part], length[part], jaw[part], height, width, peak)
     filled = owner >= 0
     who = owner[filled]
     values = {"pos": np.ones_like(angle), "cos": np.cos(2 * angle), "sin": np.sin(2 * angle),
               "width": np.clip(length / width_scale, 0.0, 1.0)}
     for key, value in values.items():
         maps[key].reshape(-1)[filled] = value[who]
+    if peak is not None:
+        maps["pos"].reshape(-1)[filled] = peak[filled]
     return maps
 
 

@@ -89,9 +89,11 @@ def make_loaders(cfg: TrainConfig, workdir: Path) -> tuple[Loader, Loader]:
         log.info("train: a seeded subset of %d of the %d training samples", min(cfg.train_images, n_all), n_all)
     log.info("train: %d samples, validation: %d samples (%s)", len(train_ds), len(val_ds), train_ds.meta)
     train = Loader(train_ds, cfg.batch_size, seed=cfg.seed, train=True, num_workers=cfg.num_workers,
-                   max_grasps=cfg.max_grasps, width_scale=cfg.width_scale)
+                   max_grasps=cfg.max_grasps, width_scale=cfg.width_scale,
+                  q_target=cfg.q_target)
     val = Loader(val_ds, cfg.batch_size, seed=cfg.seed, train=False, num_workers=cfg.num_workers,
-                 drop_last=False, max_grasps=cfg.max_grasps, width_scale=cfg.width_scale)
+                 drop_last=False, max_grasps=cfg.max_grasps, width_scale=cfg.width_scale,
+                  q_target=cfg.q_target)
     return train, val
 
 
@@ -102,7 +104,8 @@ def make_split_loader(cfg: TrainConfig, workdir: Path, split: str, batch_size: i
         val_ds.indices = np.concatenate([train_ds.indices, val_ds.indices])
     ds = {"val": val_ds, "train": train_ds, "all": val_ds}[split]
     return Loader(ds, batch_size, seed=cfg.seed, train=False, num_workers=cfg.num_workers, drop_last=False,
-                  max_grasps=cfg.max_grasps, width_scale=cfg.width_scale)
+                  max_grasps=cfg.max_grasps, width_scale=cfg.width_scale,
+                  q_target=cfg.q_target)
 
 
 def training_pixel_scale(loader: Loader) -> float | None:

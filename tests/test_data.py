@@ -145,6 +145,29 @@ def test_batches_follow_the_contract(tiny_synthetic):
     assert np.all(np.abs(b["image"][..., 0]) <= 1) and b["pos"].max() == 1
 
 
+def test_the_loader_draws_the_configured_q_target(tiny_synthetic, tmp_path):
+    from hrg_jax.config import TrainConfig
+    from hrg_jax.grasp import draw_targets
+    from hrg_jax.pipeline import make_loaders
+
+    cfg = TrainConfig(dataset="synthetic", data_dir=str(tiny_synthetic), input="rgbd", image_size=48,
+                      q_target="gaussian", batch_size=2).validate()
+    assert all(ld.q_target == "gaussian" for ld in make_loaders(cfg, tmp_path))
+
+    third = next(iter(_loader(tiny_synthetic, 0, train=False)))
+    ld = _loader(tiny_synthetic, 0, train=False)
+    ld.q_target = "gaussian"
+    gauss = next(iter(ld))
+    np.testing.assert_array_equal(gauss["pos"] > 0, third["pos"] > 0)
+    np.testing.assert_array_equal(gauss["cos"], third["cos"])
+    assert 0 < gauss["pos"][gauss["pos"] > 0].min() < 0.9 and gauss["pos"].max() > 0.99
+    assert third["pos"][third["pos"] > 0].min() == 1.0
+    image, rects = ld.dataset.example(0, None)
+    np.testing.assert_array_equal(gauss["pos"][0], draw_targets(rects, (48, 48), q_target="gaussian")["pos"])
+    with pytest.raises(ValueError, match="--q-target: 'disc'"):
+        TrainConfig(q_target="disc").validate()
+
+
 def test_validation_batches_are_unaugmented_and_ordered(tiny_synthetic):
     val = _loader(tiny_synthetic, 0, train=False)
     batches = list(val)

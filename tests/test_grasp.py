@@ -122,6 +122,46 @@ def test_draw_targets_equals_painting_one_rectangle_at_a_time() -> None:
     assert draw_targets(np.zeros((0, 5)), shape)["pos"].sum() == 0
 
 
+def _gaussian_q_loop(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """q_target "gaussian" written one rectangle at a time: the largest bump over the pixels
+    each rectangle fills (sigma a twelfth of the opening along it, a quarter of the jaw across)."""
+    height, width = shape
+    q = np.zeros(shape, np.float64)
+    for row, col, angle, length, jaw in np.asarray(rects, np.float64):
+        if not (np.isfinite([row, col, angle, length, jaw]).all() and length > 0 and jaw > 0):
+            continue
+        rr, cc = np.meshgrid(np.arange(height) - row, np.arange(width) - col, indexing="ij")
+        along = rr * -np.sin(angle) + cc * np.cos(angle)
+        across = rr * np.cos(angle) + cc * np.sin(angle)
+        inside = (np.abs(along) <= length / 6 + 1e-9) & (np.abs(across) <= jaw / 2 + 1e-9)
+        ri, ci = int(round(row)), int(round(col))
+        if 0 <= ri < height and 0 <= ci < width:
+            inside[ri, ci] = True
+        bump = np.exp(-0.5 * ((along / max(length / 12, 0.5)) ** 2 + (across / max(jaw / 4, 0.5)) ** 2))
+        q = np.where(inside, np.maximum(q, bump), q)
+    return q.astype(np.float32)
+
+
+def test_gaussian_q_target_peaks_at_the_centres_on_the_same_pixels() -> None:
+    rng = np.random.default_rng(4)
+    shape = (48, 56)
+    for n in (1, 9, 150):
+        rects = np.stack([rng.uniform(-8, 60, n), rng.uniform(-8, 64, n), rng.uniform(-2, 2, n),
+                          rng.uniform(0.2, 80, n), rng.uniform(0.2, 20, n)], axis=1)
+        rects[::11, 3] = -1.0
+        third, gauss = draw_targets(rects, shape), draw_targets(rects, shape, q_target="gaussian")
+        for key in ("cos", "sin", "width"):  # the angle and opening targets are the third's
+            np.testing.assert_array_equal(gauss[key], third[key], err_msg=key)
+        np.testing.assert_array_equal(gauss["pos"] > 0, third["pos"] > 0)
+        np.testing.assert_allclose(gauss["pos"], _gaussian_q_loop(rects, shape), rtol=1e-6, atol=1e-7)
+    one = draw_targets(np.array([[30.0, 40.0, 0.0, 30.0, 6.0]]), (64, 80), q_target="gaussian")["pos"]
+    assert one[30, 40] == 1.0 and one.max() == 1.0
+    np.testing.assert_allclose(one[30, 45], np.exp(-2.0), rtol=1e-6)  # the third's end: 5 px = 2 sigma
+    np.testing.assert_allclose(one[33, 40], np.exp(-2.0), rtol=1e-6)  # the jaw's edge: 3 px = 2 sigma
+    with pytest.raises(ValueError, match="q_target 'disc'"):
+        draw_targets(np.array([[30.0, 40.0, 0.0, 30.0, 6.0]]), (64, 80), q_target="disc")
+
+
 def test_gaussian_blur_matches_reference_and_preserves_mass() -> None:
     img = np.zeros((41, 41), np.float32)
     img[20, 20] = 1.0

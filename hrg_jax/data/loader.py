@@ -46,14 +46,14 @@ class Loader:
 
     def __init__(self, dataset: GraspDataset, batch_size: int, seed: int = 0, train: bool = True,
                  num_workers: int = 2, drop_last: bool | None = None, max_grasps: int = 256,
-                 prefetch: int = 2, width_scale: float = WIDTH_SCALE) -> None:
+                 prefetch: int = 2, width_scale: float = WIDTH_SCALE, q_target: str = "third") -> None:
         """Training: per-epoch shuffle and augmentation; validation: fixed order, none."""
         if len(dataset) == 0:
             raise ValueError("empty dataset split: no samples to load")
         self.dataset, self.batch_size, self.seed, self.train = dataset, int(batch_size), int(seed), train
         self.num_workers, self.max_grasps, self.prefetch = int(num_workers), int(max_grasps), int(prefetch)
         self.drop_last = train if drop_last is None else drop_last
-        self.width_scale = width_scale
+        self.width_scale, self.q_target = width_scale, q_target
         self.skipped = 0
         self._epoch, self._batch = 0, 0
         if self.drop_last and len(dataset) < self.batch_size:
@@ -95,7 +95,7 @@ class Loader:
         else:
             raise DatasetError(getattr(src, "root", "dataset"), "every sample is bad")
         size = self.dataset.output_size
-        maps = draw_targets(rects, (size, size), width_scale=self.width_scale)
+        maps = draw_targets(rects, (size, size), width_scale=self.width_scale, q_target=self.q_target)
         inside = (rects[:, 0] >= 0) & (rects[:, 0] <= size - 1) & (rects[:, 1] >= 0) & (rects[:, 1] <= size - 1)
         grasps, valid = pad_grasps(rects[inside], self.max_grasps)
         return {"image": image, **maps, "grasps": grasps, "grasps_valid": valid, "index": np.int64(index)}
