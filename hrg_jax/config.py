@@ -151,6 +151,9 @@ class TrainConfig:
     # A decoded rectangle's jaw as a share of its opening (grasp.decode; the field's decoders
     # draw 1/2); recorded in model.json, so evaluate.py, the predictor and the simulator use it
     jaw_ratio: float = 0.5
+    # peaks ranked by Q x rho^angle_power, rho the smoothed angle vector's length (hrg_jax.grasp.
+    # ANGLE_POWER; 0: by Q alone, the field's); recorded in model.json as jaw_ratio is
+    angle_power: float = 0.0
     # Where the width map is regressed: all (every pixel, paper eq. 2) | grasp (only where the Q
     # target is positive, the pixels the decoder reads it at; docs/RESULTS.md) | grasp_log (there,
     # in log units: HRG-Net's "log" width map, hrg_jax.losses)
@@ -276,6 +279,8 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if not 0 < self.jaw_ratio <= 2:
             raise ValueError(f"--jaw-ratio must be in (0, 2] (the jaw as a share of the opening), got {self.jaw_ratio}")
+        if not 0 <= self.angle_power <= 8:
+            raise ValueError(f"--angle-power must be in [0, 8] (0: peaks ranked by Q alone), got {self.angle_power}")
         if not 0 <= self.lr_warmup < 1:
             raise ValueError(f"--lr-warmup must be in [0, 1) (a share of the run's steps), got {self.lr_warmup}")
         if not 0 < self.synthetic_height_min < self.synthetic_height_max:

@@ -31,7 +31,7 @@ import jax
 from hrg_jax.config import FREE_FIELDS, TrainConfig, config_difference, parse_args as parse_train_args
 from hrg_jax.data import registry
 from hrg_jax.evaluate import score_once
-from hrg_jax.grasp import JAW_RATIO, Q_SIGMA, THRESHOLD, decode_batch
+from hrg_jax.grasp import ANGLE_POWER, JAW_RATIO, Q_SIGMA, THRESHOLD, decode_batch
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.runtime import bits_record, configure_xla, use_compile_cache
 from hrg_jax.train import train
@@ -127,19 +127,22 @@ def summarise(rows: list[dict[str, Any]], record: dict[str, Any], command: str, 
     return summary
 
 
-def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO) -> list[dict[str, Any]]:
-    """``q_sigma=0,1,2 threshold=0,0.2 jaw=0.5,0.7 tta=none,d4`` -> every combination, as decode
-    settings (``jaw``: a rectangle's jaw over its opening; ``tta``: the test-time symmetry group
-    of hrg_jax.tta the network's maps are averaged over; ``tta`` and ``jaw`` when not given: the
-    recipe's own)."""
+def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO,
+                    angle: float = ANGLE_POWER) -> list[dict[str, Any]]:
+    """``q_sigma=0,1,2 threshold=0,0.2 jaw=0.5,0.7 angle=0,0.5 tta=none,d4`` -> every
+    combination, as decode settings (``jaw``: a rectangle's jaw over its opening; ``angle``: the
+    peaks ranked by Q x rho^angle, grasp.ANGLE_POWER; ``tta``: the test-time symmetry group of
+    hrg_jax.tta the network's maps are averaged over; ``tta``, ``jaw`` and ``angle`` when not
+    given: the recipe's own)."""
     from hrg_jax.tta import GROUPS, check_group
 
-    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "jaw": [jaw], "tta": [tta]}
+    axes: dict[str, list[Any]] = {"q_sigma": [Q_SIGMA], "threshold": [THRESHOLD], "jaw": [jaw], "angle": [angle],
+                                  "tta": [tta]}
     for item in items:
         name, sep, values = item.partition("=")
         if not sep or name not in axes:
-            raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,..., threshold=V,V,..., jaw=V,V,... "
-                             "or tta=G,G,...")
+            raise SystemExit(f"--decodings {item!r}: expected q_sigma=V,V,..., threshold=V,V,..., jaw=V,V,..., "
+                             "angle=V,V,... or tta=G,G,...")
         if name == "tta":
             for v in values.split(","):
                 try:
@@ -153,18 +156,18 @@ def parse_decodings(items: list[str], tta: str = "none", jaw: float = JAW_RATIO)
             axes[name] = [float(v) for v in values.split(",")]
         except ValueError:
             raise SystemExit(f"--decodings {item!r}: the values must be numbers")
-    return [{"q_sigma": q, "threshold": t, "jaw": j, "tta": g} for g in axes["tta"] for q in axes["q_sigma"]
-            for t in axes["threshold"] for j in axes["jaw"]]
+    return [{"q_sigma": q, "threshold": t, "jaw": j, "angle": a, "tta": g} for g in axes["tta"]
+            for q in axes["q_sigma"] for t in axes["threshold"] for j in axes["jaw"] for a in axes["angle"]]
 
 
 @functools.partial(jax.jit, static_argnames=("q_sigma", "width_scale"))
 def _score_decoding(maps: dict[str, jax.Array], grasps: jax.Array, valid: jax.Array, threshold: jax.Array,
-                    jaw: jax.Array, *, q_sigma: float, width_scale: float) -> jax.Array:
+                    jaw: jax.Array, angle: jax.Array, *, q_sigma: float, width_scale: float) -> jax.Array:
     """Top-1 correct per image under one decoding. Only the smoothing and the width scale are
-    compiled in: one program per smoothing and fold size serves every threshold, jaw and
-    symmetry group of the grid, not one program per cell."""
+    compiled in: one program per smoothing and fold size serves every threshold, jaw, peak
+    ranking and symmetry group of the grid, not one program per cell."""
     rects, valid_pred = decode_batch(maps, max_grasps=1, width_scale=width_scale, q_sigma=q_sigma,
-                                     threshold=threshold, jaw_ratio=jaw)[:2]
+                                     threshold=threshold, jaw_ratio=jaw, angle_power=angle)[:2]
     return grasp_correct(rects, valid_pred, grasps, valid)
 
 
@@ -199,26 +202,28 @@ def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict
         grasps, valid = np.concatenate(grasps), np.concatenate(valid)
         for d in (d for d in decodings if d["tta"] == group):
             correct = np.asarray(_score_decoding(maps, grasps, valid, np.float32(d["threshold"]),
-                                                 np.float32(d["jaw"]), q_sigma=d["q_sigma"], width_scale=width_scale))
+                                                 np.float32(d["jaw"]), np.float32(d.get("angle", ANGLE_POWER)),
+                                                 q_sigma=d["q_sigma"], width_scale=width_scale))
             rows.append({**d, "fold": cfg.fold, "correct": int(correct.sum()), "n_images": len(correct)})
     return rows
 
 
 def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: str = "none",
-                    jaw: float = JAW_RATIO) -> None:
+                    jaw: float = JAW_RATIO, angle: float = ANGLE_POWER) -> None:
     """decode.md / decode.json: top-1 of each decoding, per fold and as mean ± std over folds."""
-    by: dict[tuple[str, float, float, float], list[dict[str, Any]]] = {}
+    by: dict[tuple[str, float, float, float, float], list[dict[str, Any]]] = {}
     for r in rows:
-        by.setdefault((r.get("tta", "none"), r["q_sigma"], r["threshold"], r.get("jaw", JAW_RATIO)), []).append(r)
+        key = (r.get("tta", "none"), r["q_sigma"], r["threshold"], r.get("jaw", JAW_RATIO), r.get("angle", ANGLE_POWER))
+        by.setdefault(key, []).append(r)
     folds = sorted({r["fold"] for r in rows})
-    lines = ["| test-time symmetry | Q, angle smoothing (sigma, input px) | threshold | jaw / opening | "
+    lines = ["| test-time symmetry | Q, angle smoothing (sigma, input px) | threshold | jaw / opening | angle power | "
              + " | ".join(f"fold {k}" for k in folds) + " | crops | mean ± std |",
-             "|---|---:|---:|---:|" + "---:|" * (len(folds) + 2)]
-    for (g, q, t, j), rs in sorted(by.items(), key=lambda kv: (kv[0][0] != "none", kv[0])):
+             "|---|---:|---:|---:|---:|" + "---:|" * (len(folds) + 2)]
+    for (g, q, t, j, ap), rs in sorted(by.items(), key=lambda kv: (kv[0][0] != "none", kv[0])):
         rs = sorted(rs, key=lambda r: r["fold"])
         accs = [r["correct"] / r["n_images"] for r in rs]
         std = statistics.stdev(accs) if len(accs) > 1 else 0.0
-        lines.append(f"| {g} | {q:g} | {t:g} | {j:g} | " + " | ".join(f"{100 * a:.1f}%" for a in accs)
+        lines.append(f"| {g} | {q:g} | {t:g} | {j:g} | {ap:g} | " + " | ".join(f"{100 * a:.1f}%" for a in accs)
                      + f" | {sum(r['correct'] for r in rs)} / {sum(r['n_images'] for r in rs)}"
                      + f" | {100 * statistics.fmean(accs):.1f} ± {100 * std:.1f}% |")
     (out / "decode.json").write_text(json.dumps({"command": command, "rows": rows}, indent=2) + "\n")
@@ -228,7 +233,7 @@ def write_decodings(rows: list[dict[str, Any]], command: str, out: Path, tta: st
                                    "mirror, rot4, d4: the maps averaged over mirrored and turned copies; d4_zoom and G@S/S/...: "
                                    "also magnified copies) and its "
                                    f"maps decoded each way (the recipe's: {tta}, sigma {Q_SIGMA:g}, threshold "
-                                   f"{THRESHOLD:g}, jaw {jaw:g} of the opening).\n")
+                                   f"{THRESHOLD:g}, jaw {jaw:g} of the opening, angle power {angle:g}).\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -242,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "e.g. --real cornell=../shared/data/cornell_samples (full frames)")
     ap.add_argument("--decodings", nargs="+", default=None, metavar="NAME=V,V",
                     help="after the folds, score each fold's maps under every combination of decodings, e.g. "
-                         "q_sigma=0,1,2,3 threshold=0,0.2 jaw=0.5,0.7 tta=none,d4: DIR/decode.md")
+                         "q_sigma=0,1,2,3 threshold=0,0.2 jaw=0.5,0.7 angle=0,0.5 tta=none,d4: DIR/decode.md")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -263,7 +268,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             raise SystemExit(f"--real {item!r}: expected NAME=DIR with NAME one of {', '.join(registry.real_names())}")
         real[name] = folder
     recipe = parse_train_args(rest)
-    grid = parse_decodings(args.decodings, recipe.tta, recipe.jaw_ratio) if args.decodings else None
+    grid = parse_decodings(args.decodings, recipe.tta, recipe.jaw_ratio, recipe.angle_power) if args.decodings else None
     configs = fold_configs(recipe, args.out, args.folds)
     record = recipe_record(recipe)
     check_recipe(args.out, record)
@@ -277,7 +282,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print((args.out / "cv.md").read_text(), flush=True)
     if grid:
         write_decodings([r for cfg in configs for r in score_decodings(Path(cfg.workdir), grid)], command, args.out,
-                        recipe.tta, recipe.jaw_ratio)
+                        recipe.tta, recipe.jaw_ratio, recipe.angle_power)
         print((args.out / "decode.md").read_text(), flush=True)
     return summary
 

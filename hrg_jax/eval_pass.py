@@ -8,7 +8,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from hrg_jax.grasp import JAW_RATIO, WIDTH_SCALE, decode_batch
+from hrg_jax.grasp import ANGLE_POWER, JAW_RATIO, WIDTH_SCALE, decode_batch
 from hrg_jax.losses import MAPS, maps_loss
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.placement import Placement, pad
@@ -19,14 +19,16 @@ EVAL_KEYS = TRAIN_KEYS + ("grasps", "grasps_valid")
 
 
 def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDTH_SCALE,
-                   width_loss: str = "all", tta: str = "none", jaw_ratio: float = JAW_RATIO) -> Callable:
+                   width_loss: str = "all", tta: str = "none", jaw_ratio: float = JAW_RATIO,
+                   angle_power: float = ANGLE_POWER) -> Callable:
     """The pure evaluation step: losses and per-image top-1 / top-n correctness (``tta``: the
-    test-time symmetry group the maps are averaged over, hrg_jax.tta; ``width_scale`` and
-    ``jaw_ratio``: how the maps are read, grasp.decode)."""
+    test-time symmetry group the maps are averaged over, hrg_jax.tta; ``width_scale``,
+    ``jaw_ratio`` and ``angle_power``: how the maps are read, grasp.decode)."""
 
     def step(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
         out = symmetric_forward(lambda x: module.apply(variables, x, train=False), batch["image"], tta)
-        dec = decode_batch(out, max_grasps=top_n, width_scale=width_scale, jaw_ratio=jaw_ratio)
+        dec = decode_batch(out, max_grasps=top_n, width_scale=width_scale, jaw_ratio=jaw_ratio,
+                           angle_power=angle_power)
         gt, gv = batch["grasps"], batch["grasps_valid"]
         top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)
         topn = grasp_correct(dec.rects, dec.valid, gt, gv)

@@ -29,6 +29,11 @@ THRESHOLD = 0.2
 # decoders, hence every published Cornell figure); hrg_jax.cv --decodings jaw=... tries others,
 # and a model records its own (model.json "jaw_ratio", TrainConfig.jaw_ratio).
 JAW_RATIO = 0.5
+# The field ranks peaks by Q alone (docs/FACTS.md §1). angle_power p > 0 ranks them by
+# Q x rho^p, rho the length of the smoothed (cos 2a, sin 2a) vector: 1 where the angle maps
+# agree on one angle, towards 0 where they cancel (a network unsure between angles regresses
+# their mean); recorded as model.json "angle_power" (TrainConfig.angle_power).
+ANGLE_POWER = 0.0
 
 Array = Any  # numpy or jax array
 
@@ -219,6 +224,7 @@ def decode_with_scores(
     width_scale: float = WIDTH_SCALE,
     q_sigma: float = Q_SIGMA,
     jaw_ratio: float = JAW_RATIO,
+    angle_power: float | jax.Array = ANGLE_POWER,
 ) -> Decoded:
     """Decode one image's maps [H, W] into its best ``max_grasps`` rectangles (pure, jit/vmap).
 
@@ -227,21 +233,30 @@ def decode_with_scores(
     peaks are local maxima of Q over a (2d+1)^2 window above ``threshold``, taken greedily in
     order of Q with no two closer than ``min_distance`` (Chebyshev). Rectangle length = width
     map x width_scale, jaw = length x ``jaw_ratio`` (1/2). Slots without a peak have
-    ``valid=False``. ``q_sigma``: the Q and angle maps' smoothing (0: none).
+    ``valid=False``. ``q_sigma``: the Q and angle maps' smoothing (0: none). ``angle_power``
+    p > 0: peaks are the local maxima of Q x rho^p (rho the smoothed angle vector's length,
+    ANGLE_POWER), taken in that order; the scores returned are still Q's.
     """
     blur = (lambda m: gaussian_blur(m, q_sigma)) if q_sigma > 0 else (lambda m: m.astype(jnp.float32))
     q = blur(pos)
-    angle_map = jnp.arctan2(blur(sin), blur(cos)) / 2
+    cos_s, sin_s = blur(cos), blur(sin)
+    angle_map = jnp.arctan2(sin_s, cos_s) / 2
     length_map = gaussian_blur(width, WIDTH_SIGMA) * width_scale
     height, wid = q.shape
     q_safe = jnp.where(jnp.isfinite(q), q, -jnp.inf)
+    rank = q_safe
+    if not (isinstance(angle_power, (int, float)) and angle_power == 0):
+        rho = jnp.maximum(jnp.sqrt(cos_s**2 + sin_s**2), 1e-6)
+        weighted = q_safe * rho**angle_power
+        # positive Q only (a factor under 1 would raise a negative one); p = 0 is Q exactly
+        rank = jnp.where((q_safe > 0) & jnp.isfinite(weighted), weighted, q_safe)
     # The (2d+1)^2 window's max as a row max then a column max: the same values, and
     # 2(2d+1) comparisons a pixel instead of (2d+1)^2 (docs/PERFORMANCE.md, "The decoder").
     window = 2 * min_distance + 1
-    local_max = jax.lax.reduce_window(q_safe, -jnp.inf, jax.lax.max, (1, window), (1, 1), "SAME")
+    local_max = jax.lax.reduce_window(rank, -jnp.inf, jax.lax.max, (1, window), (1, 1), "SAME")
     local_max = jax.lax.reduce_window(local_max, -jnp.inf, jax.lax.max, (window, 1), (1, 1), "SAME")
-    candidates = (q_safe >= local_max) & (q_safe > threshold)
-    score = jnp.where(candidates, q_safe, -jnp.inf).reshape(-1)
+    candidates = (rank >= local_max) & (q_safe > threshold)
+    score = jnp.where(candidates, rank, -jnp.inf).reshape(-1)
     rows = jnp.arange(height)[:, None]
     cols = jnp.arange(wid)[None, :]
 
@@ -262,14 +277,15 @@ def decode_with_scores(
         [r.astype(jnp.float32), c.astype(jnp.float32), angle, length, length * jaw_ratio], axis=-1
     )
     rects = jnp.where(valid[:, None], rects, 0.0)
-    return Decoded(rects, valid, jnp.where(valid, best, 0.0))
+    return Decoded(rects, valid, jnp.where(valid, q_safe.reshape(-1)[idxs], 0.0))
 
 
 def spec_decoding(spec: Any) -> dict[str, float]:
-    """How a model's maps are read, from its model.json: ``width_scale`` and ``jaw_ratio``
-    (models that do not record them: the field's 150 and 1/2)."""
+    """How a model's maps are read, from its model.json: ``width_scale``, ``jaw_ratio`` and
+    ``angle_power`` (models that do not record them: the field's 150, 1/2 and Q alone)."""
     return {"width_scale": float(spec.get("width_scale", WIDTH_SCALE)),
-            "jaw_ratio": float(spec.get("jaw_ratio", JAW_RATIO))}
+            "jaw_ratio": float(spec.get("jaw_ratio", JAW_RATIO)),
+            "angle_power": float(spec.get("angle_power", ANGLE_POWER))}
 
 
 def decode(

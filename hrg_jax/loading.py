@@ -81,6 +81,6 @@ def load_model(path: str | Path, checkpoint: str = "final") -> tuple[dict[str, A
         variables["batch_stats"] = tree["batch_stats"]
     spec = {"model": cfg.model, "input_channels": channels, "input": cfg.input,
             "overrides": cfg.model_kwargs(), "width_scale": cfg.width_scale,
-            "jaw_ratio": cfg.jaw_ratio, "tta": cfg.tta, "step": int(step),
+            "jaw_ratio": cfg.jaw_ratio, "angle_power": cfg.angle_power, "tta": cfg.tta, "step": int(step),
             "source": f"{sub} checkpoint", "preprocess": workdir_preprocess(path, cfg)}
     return spec, module, variables, cfg

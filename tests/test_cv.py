@@ -89,6 +89,8 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
     # without tta=..., the recipe's own group is decoded (the row that equals the fold table)
     assert {d["tta"] for d in cv.parse_decodings(["q_sigma=0,2"], "d4")} == {"d4"}
     assert [d["tta"] for d in cv.parse_decodings(["tta=d4_zoom,d4@0.8/1.2"])] == ["d4_zoom", "d4@0.8/1.2"]
+    assert [d["angle"] for d in cv.parse_decodings(["angle=0,0.5"], "d4", 0.7, 1.0)] == [0.0, 0.5]
+    assert cv.parse_decodings([], "d4", 0.7, 1.0)[0]["angle"] == 1.0  # the recipe's own
     with pytest.raises(SystemExit, match="q_sigma=V"):
         cv.main(argv + ["--decodings", "sigma=1"])
     with pytest.raises(SystemExit, match="tta groups are none, mirror, rot4, d4"):
@@ -98,8 +100,9 @@ def test_cv_command_trains_resumes_and_refuses_per_fold_flags(tmp_path: Path) ->
 
 
 def test_one_decode_program_scores_every_threshold_and_jaw_as_their_own_programs() -> None:
-    """cv's decode grid compiles only the smoothing in; its threshold and jaw are inputs, and give
-    the counts that a program compiled for each cell gives (random maps, labels near the peaks)."""
+    """cv's decode grid compiles only the smoothing in; its threshold, jaw and angle power are
+    inputs, and give the counts that a program compiled for each cell gives (random maps, labels
+    near the peaks)."""
     import jax
     import jax.numpy as jnp
 
@@ -113,11 +116,13 @@ def test_one_decode_program_scores_every_threshold_and_jaw_as_their_own_programs
     labels = jnp.asarray(np.repeat(top + rng.normal(scale=1.0, size=top.shape).astype(np.float32), 2, axis=1))
     valid = jnp.ones(labels.shape[:2], bool)
     counts = []
-    for threshold, jaw in ((0.2, 0.7), (0.6, 2.0)):
+    for threshold, jaw, angle in ((0.2, 0.7, 0.0), (0.6, 2.0, 0.0), (0.2, 0.7, 2.0)):
         own = jax.jit(lambda m, g, gv: grasp_correct(*decode_batch(m, max_grasps=1, width_scale=20.0, q_sigma=2.0,
-                                                                   threshold=threshold, jaw_ratio=jaw)[:2], g, gv))
-        got = cv._score_decoding(maps, labels, valid, np.float32(threshold), np.float32(jaw), q_sigma=2.0,
-                                 width_scale=20.0)
+                                                                   threshold=threshold, jaw_ratio=jaw,
+                                                                   angle_power=angle)[:2], g, gv))
+        got = cv._score_decoding(maps, labels, valid, np.float32(threshold), np.float32(jaw), np.float32(angle),
+                                 q_sigma=2.0, width_scale=20.0)
         np.testing.assert_array_equal(np.asarray(got), np.asarray(own(maps, labels, valid)))
         counts.append(int(np.asarray(got).sum()))
     assert counts[0] > counts[1]  # threshold 0.6 and a jaw twice the opening miss labels 0.2 and 0.7 meet
+    assert counts[2] != counts[0]  # ranking by the angle maps' agreement moves peaks off the labels

@@ -88,9 +88,10 @@ def test_evaluate_training_workdir(tmp_path: Path) -> None:
 
 
 def test_a_models_test_time_symmetry_and_jaw_go_with_it(tmp_path: Path) -> None:
-    """--tta d4 --jaw-ratio 0.7 at training: validation, model.json, evaluate.py's default and the
-    predictor all average the maps over the 8 turned and mirrored copies and draw a rectangle's
-    jaw at 0.7 of its opening; evaluate.py's --tta and --jaw-ratio override them."""
+    """--tta d4 --jaw-ratio 0.7 --angle-power 0.5 at training: validation, model.json,
+    evaluate.py's default and the predictor all average the maps over the 8 turned and mirrored
+    copies, rank peaks by Q x rho^0.5 and draw a rectangle's jaw at 0.7 of its opening;
+    evaluate.py's --tta, --jaw-ratio and --angle-power override them."""
     from hrg_jax.data import synthetic
     from hrg_jax.predict import GraspPredictor
     from hrg_jax.train import train
@@ -98,15 +99,18 @@ def test_a_models_test_time_symmetry_and_jaw_go_with_it(tmp_path: Path) -> None:
     data = synthetic.generate(tmp_path / "data", 12, seed=3, rc=synthetic.RenderConfig(size=48, rgb="raycast"),
                               progress=False, workers=1)
     cfg = TrainConfig(model="ggcnn", data_dir=str(data), image_size=32, batch_size=4, epochs=1, lr=1e-3,
-                      workdir=str(tmp_path / "run"), num_workers=0, max_grasps=16, top_n=2, tta="d4", jaw_ratio=0.7)
+                      workdir=str(tmp_path / "run"), num_workers=0, max_grasps=16, top_n=2, tta="d4", jaw_ratio=0.7,
+                      angle_power=0.5)
     result = train(cfg, quiet=True)
     spec = json.loads((tmp_path / "run" / "model.json").read_text())
-    assert spec["tta"] == "d4" and spec["jaw_ratio"] == 0.7
+    assert spec["tta"] == "d4" and spec["jaw_ratio"] == 0.7 and spec["angle_power"] == 0.5
     own = evaluate_main([str(tmp_path / "run"), "--top-n", "2", "--batch-size", "4", "--out", str(tmp_path / "own")])
-    assert own["tta"] == "d4" and own["jaw_ratio"] == 0.7 and own["accuracy"] == pytest.approx(result.val["accuracy"])
+    assert own["tta"] == "d4" and own["jaw_ratio"] == 0.7 and own["angle_power"] == 0.5
+    assert own["accuracy"] == pytest.approx(result.val["accuracy"])
     plain = evaluate_main([str(tmp_path / "run"), "--top-n", "2", "--batch-size", "4", "--tta", "none",
-                           "--jaw-ratio", "0.5", "--out", str(tmp_path / "plain")])
-    assert plain["tta"] == "none" and plain["jaw_ratio"] == 0.5 and plain["n_images"] == own["n_images"]
+                           "--jaw-ratio", "0.5", "--angle-power", "0", "--out", str(tmp_path / "plain")])
+    assert plain["tta"] == "none" and plain["jaw_ratio"] == 0.5 and plain["angle_power"] == 0.0
+    assert plain["n_images"] == own["n_images"]
     # the predictor averages the same way: on a square frame at the network's size its d4 maps
     # are the mean of its plain maps of the 8 turned and mirrored frames, each turned back
     from hrg_jax.tta import GROUPS, transform_images, untransform_maps
@@ -128,6 +132,7 @@ def test_a_models_test_time_symmetry_and_jaw_go_with_it(tmp_path: Path) -> None:
         np.testing.assert_allclose(np.asarray(got[name]), np.asarray(want[name]) / 8, atol=1e-5, err_msg=name)
     # the predictor's rectangles (source pixels) have jaws 0.7 of their openings
     low = GraspPredictor(pred.module, pred.variables, pred.spec, pred.protocol, threshold=-1.0)
+    assert low.angle_power == 0.5
     out = low._run(low.variables, depth, None, intr, top_k=2)
     rects, valid = np.asarray(out["rects"][0]), np.asarray(out["valid"][0])
     assert valid.any() and (rects[valid, 3] > 0).all()

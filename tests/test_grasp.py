@@ -237,6 +237,32 @@ def test_decode_threshold_min_distance_and_order() -> None:
     np.testing.assert_allclose(rects[:2, 4], 0.1 * WIDTH_SCALE, rtol=1e-5)
 
 
+def test_angle_power_ranks_a_peak_whose_angle_maps_agree_first() -> None:
+    """Two peaks: A with the higher Q where the cos/sin maps cancel (rho ~0.1), B a little lower
+    with one clear angle. By Q alone A is first; with angle_power 1 B is, its score still its Q."""
+    size = 64
+    rows, cols = np.mgrid[0:size, 0:size]
+    bump = lambda r, c: np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / 18.0)
+    pos = (0.9 * bump(16, 16) + 0.8 * bump(46, 46)).astype(np.float32)
+    cos = np.where(cols < 32, 0.1, 1.0).astype(np.float32)
+    sin = np.zeros_like(cos)
+    width = np.full_like(cos, 0.2)
+    maps = [jnp.asarray(m) for m in (pos, cos, sin, width)]
+    by_q = decode_with_scores(*maps, max_grasps=2)
+    plain = decode_with_scores(*maps, max_grasps=2, angle_power=0.0)
+    traced = jax.jit(lambda p: decode_with_scores(*maps, max_grasps=2, angle_power=p))
+    by_q_jit = jax.jit(lambda: decode_with_scores(*maps, max_grasps=2))()
+    # 0, given or traced, is the field's ranking exactly (eager against eager, jit against jit)
+    for got, want in ((plain, by_q), (traced(jnp.float32(0.0)), by_q_jit)):
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert tuple(np.asarray(by_q.rects[0, :2])) == (16.0, 16.0)
+    for ranked in (decode_with_scores(*maps, max_grasps=2, angle_power=1.0), traced(jnp.float32(1.0))):
+        assert tuple(np.asarray(ranked.rects[0, :2])) == (46.0, 46.0)
+        assert tuple(np.asarray(ranked.rects[1, :2])) == (16.0, 16.0)
+        np.testing.assert_allclose(np.asarray(ranked.scores), np.asarray(by_q.scores)[::-1], rtol=1e-6)
+
+
 def test_decode_no_peak_and_nan_maps_are_invalid() -> None:
     z = jnp.zeros((32, 32))
     _, valid = decode(z, z, z, z, max_grasps=2)

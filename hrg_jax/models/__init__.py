@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hrg_jax import shipped
-from hrg_jax.grasp import JAW_RATIO, WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
+from hrg_jax.grasp import ANGLE_POWER, JAW_RATIO, WIDTH_SCALE  # width map = opening px / 150 (docs/FACTS.md §1), recorded in model.json
 from hrg_jax.inputs import INPUT_MODES
 from hrg_jax.models import ensemble, fcn, ggcnn, grconvnet, hrgnet, unet  # noqa: F401  (register models)
 from hrg_jax.runtime import enable_onednn
@@ -43,6 +43,7 @@ def save(
     overrides: Mapping[str, Any] | None = None,
     width_scale: float = WIDTH_SCALE,
     jaw_ratio: float = JAW_RATIO,
+    angle_power: float = ANGLE_POWER,
     extra: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write model.json and the orbax variables of a model to `directory`; returns it."""
@@ -59,7 +60,7 @@ def save(
         raise ValueError(f"save: input mode {input_mode!r} does not have {input_channels} channels")
     spec = {"model": name, "input_channels": input_channels, "input": input_mode,
             "overrides": overrides, "width_scale": float(width_scale),
-            "jaw_ratio": float(jaw_ratio), "source": ""}
+            "jaw_ratio": float(jaw_ratio), "angle_power": float(angle_power), "source": ""}
     spec.update(extra or {})
     directory.mkdir(parents=True, exist_ok=True)
     ckpt = ocp.StandardCheckpointer()
