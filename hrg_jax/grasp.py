@@ -120,14 +120,13 @@ def _cover(owner: np.ndarray, first: int, row: np.ndarray, col: np.ndarray, angl
     np.maximum.at(owner, ri[centre] * width + ci[centre], first + centre)
     if peak is not None:
         # sigma: half the filled extent each way, so Q falls to exp(-2) at the third's edges
-        s_along = np.maximum(length / 12, 0.5)[:, None, None]
-        s_across = np.maximum(jaw / 4, 0.5)[:, None, None]
-        bump = np.exp(-0.5 * ((along / s_along) ** 2 + (across / s_across) ** 2))
-        np.maximum.at(peak, rr[g, i] * width + cc[g, j], bump[g, i, j])
+        s_along, s_across = np.maximum(length / 12, 0.5), np.maximum(jaw / 4, 0.5)
+        bump = lambda a, c, k: np.exp(-0.5 * ((a / s_along[k]) ** 2 + (c / s_across[k]) ** 2))
+        np.maximum.at(peak, rr[g, i] * width + cc[g, j], bump(along[g, i, j], across[g, i, j], g))
         dr0, dc0 = ri[centre] - row[centre], ci[centre] - col[centre]
-        a, c = dr0 * open_dir[centre, 0] + dc0 * open_dir[centre, 1], dr0 * jaw_dir[centre, 0] + dc0 * jaw_dir[centre, 1]
-        bump0 = np.exp(-0.5 * ((a / s_along[centre, 0, 0]) ** 2 + (c / s_across[centre, 0, 0]) ** 2))
-        np.maximum.at(peak, ri[centre] * width + ci[centre], bump0)
+        a0 = dr0 * open_dir[centre, 0] + dc0 * open_dir[centre, 1]
+        c0 = dr0 * jaw_dir[centre, 0] + dc0 * jaw_dir[centre, 1]
+        np.maximum.at(peak, ri[centre] * width + ci[centre], bump(a0, c0, centre))
 
 
 Q_TARGETS = ("third", "gaussian")

@@ -87,20 +87,28 @@ def test_draw_targets_overwrite_clip_and_bad_rects() -> None:
     assert tiny["pos"].sum() == 1.0 and tiny["pos"][7, 9] == 1.0
 
 
+def _third(row: float, col: float, angle: float, length: float, jaw: float,
+           shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One rectangle's centre third (its centre pixel always in), and each pixel's offset along
+    the opening and across it."""
+    height, width = shape
+    rr, cc = np.meshgrid(np.arange(height) - row, np.arange(width) - col, indexing="ij")
+    along = rr * -np.sin(angle) + cc * np.cos(angle)
+    across = rr * np.cos(angle) + cc * np.sin(angle)
+    inside = (np.abs(along) <= length / 6 + 1e-9) & (np.abs(across) <= jaw / 2 + 1e-9)
+    ri, ci = int(round(row)), int(round(col))
+    if 0 <= ri < height and 0 <= ci < width:
+        inside[ri, ci] = True
+    return inside, along, across
+
+
 def _draw_targets_loop(rects: np.ndarray, shape: tuple[int, int]) -> dict[str, np.ndarray]:
     """The rule of draw_targets written one rectangle at a time, later ones painted over."""
-    height, width = shape
     maps = {k: np.zeros(shape, np.float32) for k in ("pos", "cos", "sin", "width")}
     for row, col, angle, length, jaw in np.asarray(rects, np.float64):
         if not (np.isfinite([row, col, angle, length, jaw]).all() and length > 0 and jaw > 0):
             continue
-        rr, cc = np.meshgrid(np.arange(height) - row, np.arange(width) - col, indexing="ij")
-        along = rr * -np.sin(angle) + cc * np.cos(angle)
-        across = rr * np.cos(angle) + cc * np.sin(angle)
-        inside = (np.abs(along) <= length / 6 + 1e-9) & (np.abs(across) <= jaw / 2 + 1e-9)
-        ri, ci = int(round(row)), int(round(col))
-        if 0 <= ri < height and 0 <= ci < width:
-            inside[ri, ci] = True
+        inside, along, across = _third(row, col, angle, length, jaw, shape)
         values = (1.0, np.cos(2 * angle), np.sin(2 * angle), min(max(length / WIDTH_SCALE, 0.0), 1.0))
         for key, value in zip(("pos", "cos", "sin", "width"), values):
             maps[key][inside] = value
@@ -125,18 +133,11 @@ def test_draw_targets_equals_painting_one_rectangle_at_a_time() -> None:
 def _gaussian_q_loop(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """q_target "gaussian" written one rectangle at a time: the largest bump over the pixels
     each rectangle fills (sigma a twelfth of the opening along it, a quarter of the jaw across)."""
-    height, width = shape
     q = np.zeros(shape, np.float64)
     for row, col, angle, length, jaw in np.asarray(rects, np.float64):
         if not (np.isfinite([row, col, angle, length, jaw]).all() and length > 0 and jaw > 0):
             continue
-        rr, cc = np.meshgrid(np.arange(height) - row, np.arange(width) - col, indexing="ij")
-        along = rr * -np.sin(angle) + cc * np.cos(angle)
-        across = rr * np.cos(angle) + cc * np.sin(angle)
-        inside = (np.abs(along) <= length / 6 + 1e-9) & (np.abs(across) <= jaw / 2 + 1e-9)
-        ri, ci = int(round(row)), int(round(col))
-        if 0 <= ri < height and 0 <= ci < width:
-            inside[ri, ci] = True
+        inside, along, across = _third(row, col, angle, length, jaw, shape)
         bump = np.exp(-0.5 * ((along / max(length / 12, 0.5)) ** 2 + (across / max(jaw / 4, 0.5)) ** 2))
         q = np.where(inside, np.maximum(q, bump), q)
     return q.astype(np.float32)
