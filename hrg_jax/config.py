@@ -99,6 +99,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         # keep 17-21 crop px at every opening): chosen on the 5 cv folds, 804 against 786 of
         # 869 crops with d4 (docs/RESULTS.md "the decoder's jaw")
         "jaw_ratio": 0.7,
+        # peaks ranked by Q x rho^0.25, rho the smoothed angle maps' agreement (grasp.decode):
+        # chosen on the 5 cv folds, 818 against 811 of 869 crops with d4 and jaw 0.7
+        # (docs/RESULTS.md "Peaks ranked by the angle maps' agreement")
+        "angle_power": 0.25,
         "eval_every": 5,
     },
     # Built-in RGB scenes framed like the Cornell crops, for a start of the real-RGB recipes

@@ -98,13 +98,17 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
 def score(name: str, key: str, flags: list[str], description: str = "") -> dict[str, Any]:
     """Evaluate the shipped weights with ``evaluate.py NAME FLAGS`` and record the figure as ``key``."""
     from hrg_jax.evaluate import build_parser, run
+    from hrg_jax.runtime import choose_precision, enable_onednn
 
     absolute = [f for f in flags if Path(f).is_absolute()]
     if absolute:
         raise SystemExit(f"give data folders as relative paths (a card is shipped): {absolute}")
-    info = shipped.check(name)
     with tempfile.TemporaryDirectory() as tmp:
-        res = run(build_parser().parse_args([name, *flags, "--out", tmp]))
+        args = build_parser().parse_args([name, *flags, "--out", tmp])
+        if choose_precision(args.precision)[0] == "bfloat16":
+            enable_onednn()  # before the first jax computation, as evaluate.py's main does
+        info = shipped.check(name)
+        res = run(args)
     figure = {"accuracy": res["accuracy"], "correct": round(res["accuracy"] * res["n_images"]),
               "n_images": res["n_images"], "accuracy_topn": res["accuracy_topn"], "top_n": res["top_n"],
               "flags": flags, "command": shlex.join(["python", "evaluate.py", name, *flags]),
