@@ -202,7 +202,7 @@ def score_decodings(workdir: Path, decodings: list[dict[str, Any]]) -> list[dict
         grasps, valid = np.concatenate(grasps), np.concatenate(valid)
         for d in (d for d in decodings if d["tta"] == group):
             correct = np.asarray(_score_decoding(maps, grasps, valid, np.float32(d["threshold"]),
-                                                 np.float32(d["jaw"]), np.float32(d.get("angle", ANGLE_POWER)),
+                                                 np.float32(d["jaw"]), np.float32(d["angle"]),
                                                  q_sigma=d["q_sigma"], width_scale=width_scale))
             rows.append({**d, "fold": cfg.fold, "correct": int(correct.sum()), "n_images": len(correct)})
     return rows
