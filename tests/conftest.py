@@ -38,6 +38,17 @@ from hrg_jax.runtime import configure_xla  # noqa: E402
 
 configure_xla()
 
+# One XLA configuration for every test of a process, whichever test runs first. A CLI's main
+# called in-process (evaluate.py's, on a CPU with AVX512-BF16) adds the oneDNN flags when it is
+# the first jax computation of its process, and every later test of that process then ran with
+# them: on the Zen 5 EPYC, test_predict's preprocessing program, run again under them, aborted
+# the process in XLA's oneDNN runtime ("object_pool.h: Check failed: available_.size() ==
+# num_created_"). Started here, the backend keeps these flags (enable_onednn then declines, with
+# its warning); the CLIs a test starts as processes still choose their own, as a user's do.
+import jax  # noqa: E402
+
+jax.devices()
+
 
 def shared_path(*parts: str) -> Path:
     """Path under ../shared/data, or skip the test with a clear reason when absent."""
