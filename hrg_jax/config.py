@@ -11,7 +11,7 @@ from typing import Any
 from hrg_jax.data import registry
 from hrg_jax.data.registry import check_input_mode, resolve_split
 from hrg_jax.world.scene_config import kinds_from_spec
-from hrg_jax.grasp import Q_TARGETS
+from hrg_jax.grasp import Q_TARGETS, Decoding
 from hrg_jax.losses import WIDTH_LOSSES
 from hrg_jax.tta import GROUPS as TTA_GROUPS
 
@@ -323,6 +323,12 @@ class TrainConfig:
         if not 0 <= self.fold < 5:
             raise ValueError(f"--fold must be in 0..4, got {self.fold}")
         return self
+
+    @property
+    def decoding(self) -> Decoding:
+        """How this run's maps are read (its width scale, jaw ratio and peak ranking), as its
+        model.json records them."""
+        return Decoding(float(self.width_scale), float(self.jaw_ratio), float(self.angle_power))
 
     def model_kwargs(self) -> dict[str, Any]:
         """Overrides passed to `hrg_jax.models.get` (layer fusion only where the model has it)."""

@@ -32,9 +32,9 @@ def ensemble_spec(specs: Sequence[Mapping[str, Any]], names: Sequence[str], tta:
             if spec.get(key) != first.get(key):
                 raise ValueError(f"ensemble: member {name} has {key} {spec.get(key)!r}, member {names[0]} "
                                  f"{first.get(key)!r}; members must see the same input the same way")
-    want = spec_decoding(first)  # width_scale, jaw_ratio, with their defaults
+    want = spec_decoding(first)._asdict()  # width_scale, jaw_ratio, angle_power, with their defaults
     for name, spec in zip(names[1:], specs[1:]):
-        for key, value in spec_decoding(spec).items():
+        for key, value in spec_decoding(spec)._asdict().items():
             if value != want[key]:
                 raise ValueError(f"ensemble: member {name} has {key} {value!r}, member {names[0]} "
                                  f"{want[key]!r}; members must read their maps the same way")
@@ -68,7 +68,7 @@ def export_ensemble(out: str | Path, members: Sequence[str | Path], names: Seque
     return models.save(out, "ensemble", first["input_channels"], combine_variables(variables),
                        input_mode=first.get("input", "d"),
                        overrides={"members": [{"model": s["model"], "overrides": s["overrides"]} for s in specs]},
-                       **spec_decoding(first),
+                       **spec_decoding(first)._asdict(),
                        extra={"source": source or f"hrg_jax.ensemble of {', '.join(names)}", **record})
 
 

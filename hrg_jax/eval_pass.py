@@ -8,7 +8,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from hrg_jax.grasp import ANGLE_POWER, JAW_RATIO, WIDTH_SCALE, decode_batch
+from hrg_jax.grasp import Decoding, decode_batch
 from hrg_jax.losses import MAPS, maps_loss
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.placement import Placement, pad
@@ -18,17 +18,15 @@ TRAIN_KEYS = ("image",) + MAPS
 EVAL_KEYS = TRAIN_KEYS + ("grasps", "grasps_valid")
 
 
-def make_eval_step(module: Any, loss: str, top_n: int, width_scale: float = WIDTH_SCALE,
-                   width_loss: str = "all", tta: str = "none", jaw_ratio: float = JAW_RATIO,
-                   angle_power: float = ANGLE_POWER) -> Callable:
+def make_eval_step(module: Any, loss: str, top_n: int, decoding: Decoding = Decoding(),
+                   width_loss: str = "all", tta: str = "none") -> Callable:
     """The pure evaluation step: losses and per-image top-1 / top-n correctness (``tta``: the
-    test-time symmetry group the maps are averaged over, hrg_jax.tta; ``width_scale``,
-    ``jaw_ratio`` and ``angle_power``: how the maps are read, grasp.decode)."""
+    test-time symmetry group the maps are averaged over, hrg_jax.tta; ``decoding``: how the
+    maps are read, grasp.Decoding)."""
 
     def step(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
         out = symmetric_forward(lambda x: module.apply(variables, x, train=False), batch["image"], tta)
-        dec = decode_batch(out, max_grasps=top_n, width_scale=width_scale, jaw_ratio=jaw_ratio,
-                           angle_power=angle_power)
+        dec = decode_batch(out, max_grasps=top_n, **decoding._asdict())
         gt, gv = batch["grasps"], batch["grasps_valid"]
         top1 = grasp_correct(dec.rects[:, :1], dec.valid[:, :1], gt, gv)
         topn = grasp_correct(dec.rects, dec.valid, gt, gv)

@@ -24,7 +24,7 @@ from hrg_jax.data import KINDS, has_splits, resolve_split
 from hrg_jax.data.preprocess import frame_record, matched_crop_size, protocol_crop_size
 from hrg_jax.eval_pass import eval_batches
 from hrg_jax.failures import failure_rows
-from hrg_jax.grasp import ANGLE_POWER, JAW_RATIO, WIDTH_SCALE, decode_batch, spec_decoding
+from hrg_jax.grasp import Decoding, decode_batch, spec_decoding
 from hrg_jax.loading import load_model
 from hrg_jax.losses import MAPS
 from hrg_jax.metrics import grasp_correct
@@ -35,16 +35,13 @@ from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, 
 from hrg_jax.tta import GROUPS as TTA_GROUPS, symmetric_forward
 
 
-def make_predict(module: Any, top_n: int, width_scale: float = WIDTH_SCALE, tta: str = "none",
-                 jaw_ratio: float = JAW_RATIO, angle_power: float = ANGLE_POWER) -> Any:
+def make_predict(module: Any, top_n: int, decoding: Decoding = Decoding(), tta: str = "none") -> Any:
     """Jitted `(variables, images) -> (outputs, decoded)` in evaluation mode, the maps averaged
-    over the test-time symmetry group ``tta`` (hrg_jax.tta) and read with ``width_scale``,
-    ``jaw_ratio`` and ``angle_power`` (grasp.decode)."""
+    over the test-time symmetry group ``tta`` (hrg_jax.tta) and read as ``decoding`` says."""
 
     def predict(variables: Any, images: jax.Array) -> tuple[dict[str, jax.Array], Any]:
         out = symmetric_forward(lambda x: module.apply(variables, x, train=False), images, tta)
-        return out, decode_batch(out, max_grasps=top_n, width_scale=width_scale, jaw_ratio=jaw_ratio,
-                                 angle_power=angle_power)
+        return out, decode_batch(out, max_grasps=top_n, **decoding._asdict())
 
     return jax.jit(predict)
 
@@ -62,13 +59,12 @@ def ms_per_image(predict: Any, variables: Any, shape: tuple[int, ...], repeats: 
 
 
 def evaluate(module: Any, variables: Any, loader: Any, *, top_n: int, batch_size: int,
-             keep_examples: int = 0, width_scale: float = WIDTH_SCALE, failures: bool = False,
-             keep_misses: int = 0, tta: str = "none", jaw_ratio: float = JAW_RATIO,
-             angle_power: float = ANGLE_POWER) -> dict[str, Any]:
+             keep_examples: int = 0, decoding: Decoding = Decoding(), failures: bool = False,
+             keep_misses: int = 0, tta: str = "none") -> dict[str, Any]:
     """Accuracy over a loader; optionally keeps the first examples for figures (and the first
     ``keep_misses`` wrong ones, for a montage), and with ``failures`` one row per image of why
     its top-1 grasp failed (hrg_jax.failures)."""
-    predict = make_predict(module, top_n, width_scale, tta, jaw_ratio, angle_power)
+    predict = make_predict(module, top_n, decoding, tta)
     placement = Placement.create(1)
     correct = jax.jit(lambda r, v, g, gv: (grasp_correct(r[:, :1], v[:, :1], g, gv), grasp_correct(r, v, g, gv)))
     top1, topn, n, empty = 0, 0, 0, 0
@@ -112,16 +108,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     loader = make_split_loader(cfg, Path(args.path), args.split, args.batch_size)
     decoding = spec_decoding(spec)  # the model's own width normalisation, jaw and peak ranking
     if args.jaw_ratio is not None:
-        decoding["jaw_ratio"] = args.jaw_ratio
+        decoding = decoding._replace(jaw_ratio=args.jaw_ratio)
     if args.angle_power is not None:
-        decoding["angle_power"] = args.angle_power
-    width_scale, jaw_ratio, angle_power = decoding["width_scale"], decoding["jaw_ratio"], decoding["angle_power"]
+        decoding = decoding._replace(angle_power=args.angle_power)
     tta = args.tta or spec.get("tta", "none")  # the model's own test-time symmetry unless overridden
     res = evaluate(module, variables, loader, top_n=args.top_n, batch_size=args.batch_size, keep_examples=args.figures,
-                   width_scale=width_scale, failures=args.failures or bool(args.montage), keep_misses=args.montage,
-                   tta=tta, jaw_ratio=jaw_ratio, angle_power=angle_power)
+                   decoding=decoding, failures=args.failures or bool(args.montage), keep_misses=args.montage,
+                   tta=tta)
     channels = int(spec["input_channels"])
-    ms = ms_per_image(make_predict(module, args.top_n, width_scale, tta, jaw_ratio, angle_power), variables,
+    ms = ms_per_image(make_predict(module, args.top_n, decoding, tta), variables,
                       (cfg.image_size, cfg.image_size, channels))
     out_dir = Path(args.out or _default_out(args.path))
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -131,8 +126,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "accuracy": res["accuracy"], "accuracy_topn": res["accuracy_topn"], "top_n": args.top_n,
         "n_images": res["n_images"], "no_grasp_rate": res["no_grasp_rate"], "ms_per_image": ms, "device": str(jax.devices()[0].device_kind),
         "model": spec["model"], "input": spec.get("input", cfg.input), "checkpoint": args.checkpoint,
-        "precision": precision, "precision_reason": precision_reason, "tta": tta, "jaw_ratio": jaw_ratio,
-        "angle_power": angle_power,
+        "precision": precision, "precision_reason": precision_reason, "tta": tta, "jaw_ratio": decoding.jaw_ratio,
+        "angle_power": decoding.angle_power,
         "checkpoint_step": spec.get("step"), "dataset": cfg.dataset, "data_dir": cfg.data_dir,
         "split": args.split, "image_size": cfg.image_size, "crop": cfg.crop,
         "crop_size": protocol_crop_size(cfg.dataset, cfg.image_size, cfg.crop_size or None),

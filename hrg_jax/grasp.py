@@ -279,12 +279,23 @@ def decode_with_scores(
     return Decoded(rects, valid, jnp.where(valid, q_safe.reshape(-1)[idxs], 0.0))
 
 
-def spec_decoding(spec: Any) -> dict[str, float]:
-    """How a model's maps are read, from its model.json: ``width_scale``, ``jaw_ratio`` and
-    ``angle_power`` (models that do not record them: the field's 150, 1/2 and Q alone)."""
-    return {"width_scale": float(spec.get("width_scale", WIDTH_SCALE)),
-            "jaw_ratio": float(spec.get("jaw_ratio", JAW_RATIO)),
-            "angle_power": float(spec.get("angle_power", ANGLE_POWER))}
+class Decoding(NamedTuple):
+    """How a model's maps are read into rectangles, as its model.json records it: the opening's
+    scale (``width_scale``), the jaw as a share of the opening (``jaw_ratio``) and the peaks'
+    ranking (``angle_power``); ``decode_with_scores(..., **decoding._asdict())``. One value
+    travels from model.json to every decoder (evaluation, predictor, simulator) instead of
+    three arguments each."""
+
+    width_scale: float = WIDTH_SCALE
+    jaw_ratio: float = JAW_RATIO
+    angle_power: float = ANGLE_POWER
+
+
+def spec_decoding(spec: Any) -> Decoding:
+    """How a model's maps are read, from its model.json (models that do not record them: the
+    field's 150, 1/2 and Q alone)."""
+    return Decoding(float(spec.get("width_scale", WIDTH_SCALE)), float(spec.get("jaw_ratio", JAW_RATIO)),
+                    float(spec.get("angle_power", ANGLE_POWER)))
 
 
 def decode(

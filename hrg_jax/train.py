@@ -380,8 +380,7 @@ def train(cfg: TrainConfig, *, loaders: tuple[Any, Any] | None = None, quiet: bo
 
 def _eval_fn(module: Any, cfg: TrainConfig, placement: Placement) -> Callable:
     """The jitted validation step of the run (replicated out: every process reads it)."""
-    return jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.width_scale, cfg.width_loss, cfg.tta,
-                                  cfg.jaw_ratio, cfg.angle_power),
+    return jax.jit(make_eval_step(module, cfg.loss, cfg.top_n, cfg.decoding, cfg.width_loss, cfg.tta),
                    in_shardings=(placement.replicated, placement.batch), out_shardings=placement.replicated)
 
 
@@ -480,8 +479,7 @@ def _export(workdir: Path, cfg: TrainConfig, state: TrainState, step: int, prepr
         variables["batch_stats"] = state.batch_stats
     variables = jax.device_get(variables)
     models.save(workdir, cfg.model, models.INPUT_CHANNELS[cfg.input], variables, input_mode=cfg.input,
-                overrides=cfg.model_kwargs(), width_scale=cfg.width_scale, jaw_ratio=cfg.jaw_ratio,
-                angle_power=cfg.angle_power,
+                overrides=cfg.model_kwargs(), **cfg.decoding._asdict(),
                 extra={"source": f"hrg_jax.train step {step}", "step": step, "dataset": cfg.dataset,
                        "init_from": cfg.init_from, "train_samples": train_samples,
                        "image_size": cfg.image_size, "crop": cfg.crop, "tta": cfg.tta, "precise_bn": cfg.precise_bn,

@@ -169,8 +169,7 @@ def entropy_look(q: jax.Array, depth: jax.Array, cam_pos: jax.Array, cam_mat: ja
 
 
 def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int, body: int, *,
-                       viewpoint: str = "follow", width_scale: float = hgrasp.WIDTH_SCALE,
-                       jaw_ratio: float = hgrasp.JAW_RATIO, angle_power: float = hgrasp.ANGLE_POWER,
+                       viewpoint: str = "follow", decoding: hgrasp.Decoding = hgrasp.Decoding(),
                        min_distance: int = hgrasp.MIN_DISTANCE,
                        threshold: float = hgrasp.THRESHOLD, level_depth: bool = False,
                        grasp_height: str = "top", tta: str = "none", candidates: int = 1,
@@ -202,8 +201,7 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
         depth, cam_pos, cam_mat = obs
         maps = maps_of(depth, net_vars)
         dec = pcore.decode(maps, depth.shape, protocol, top_k=candidates, min_distance=min_distance,
-                           threshold=threshold, width_scale=width_scale, jaw_ratio=jaw_ratio,
-                           angle_power=angle_power)  # the predictor's decoder
+                           threshold=threshold, decoding=decoding)  # the predictor's decoder
         def one(rect: jax.Array, score: jax.Array, valid: jax.Array) -> C.Plan:
             p = plan_from_rect(rect, score, valid, depth, cam_pos, cam_mat, intr, grasp_height)
             return seen_span(p, rect, depth, cam_pos, cam_mat, intr) if span else p
@@ -218,9 +216,9 @@ def network_perception(module: nn.Module, intr: hcam.CameraIntrinsics, cam: int,
         return p, look
 
     key = (f"network {module!r} intr={intr} cam={cam} body={body} viewpoint={viewpoint} "
-           f"width_scale={width_scale} min_distance={min_distance} threshold={threshold}"
-           + ("" if jaw_ratio == hgrasp.JAW_RATIO else f" jaw_ratio={jaw_ratio}")
-           + ("" if angle_power == hgrasp.ANGLE_POWER else f" angle_power={angle_power}")
+           f"width_scale={decoding.width_scale} min_distance={min_distance} threshold={threshold}"
+           + ("" if decoding.jaw_ratio == hgrasp.JAW_RATIO else f" jaw_ratio={decoding.jaw_ratio}")
+           + ("" if decoding.angle_power == hgrasp.ANGLE_POWER else f" angle_power={decoding.angle_power}")
            + (" level_depth" if level_depth else "") + ("" if grasp_height == "top" else f" grasp_height={grasp_height}")
            + ("" if tta == "none" else f" tta={tta}") + ("" if candidates == 1 else f" candidates={candidates}")
            + (" span" if span else ""))

@@ -320,7 +320,7 @@ def make_perception(args: SweepConfig, mj: Any, bodies: Any, intr: Any) -> tuple
     perception = cam.network_perception(predictor.module, intr, mj.camera(cam.CAMERA).id,
                                         int(bodies[0]), viewpoint=args.viewpoint, grasp_height=args.grasp_height,
                                         candidates=args.candidates, span=args.span,
-                                        **spec_decoding(spec),
+                                        decoding=spec_decoding(spec),
                                         tta=str(spec.get("tta", "none")),
                                         level_depth=bool((spec.get("preprocess") or {}).get("level_depth")))
     return perception, predictor.variables, spec

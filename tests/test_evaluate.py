@@ -116,7 +116,7 @@ def test_a_models_test_time_symmetry_and_jaw_go_with_it(tmp_path: Path) -> None:
     from hrg_jax.tta import GROUPS, transform_images, untransform_maps
 
     pred = GraspPredictor.load(tmp_path / "run")
-    assert pred.tta == "d4" and pred.jaw_ratio == 0.7
+    assert pred.tta == "d4" and pred.decoding.jaw_ratio == 0.7
     plain_pred = GraspPredictor(pred.module, pred.variables, {**pred.spec, "tta": "none"}, pred.protocol)
     depth = jnp.asarray(np.random.default_rng(0).uniform(0.5, 0.7, (1, 32, 32)), jnp.float32)
     intr = jnp.full((1, 4), jnp.nan)
@@ -132,7 +132,7 @@ def test_a_models_test_time_symmetry_and_jaw_go_with_it(tmp_path: Path) -> None:
         np.testing.assert_allclose(np.asarray(got[name]), np.asarray(want[name]) / 8, atol=1e-5, err_msg=name)
     # the predictor's rectangles (source pixels) have jaws 0.7 of their openings
     low = GraspPredictor(pred.module, pred.variables, pred.spec, pred.protocol, threshold=-1.0)
-    assert low.angle_power == 0.5
+    assert low.decoding.angle_power == 0.5
     out = low._run(low.variables, depth, None, intr, top_k=2)
     rects, valid = np.asarray(out["rects"][0]), np.asarray(out["valid"][0])
     assert valid.any() and (rects[valid, 3] > 0).all()

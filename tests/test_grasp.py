@@ -9,8 +9,11 @@ import numpy as np
 import pytest
 
 from hrg_jax.grasp import (
+    ANGLE_POWER,
+    JAW_RATIO,
     Q_SIGMA,
     WIDTH_SCALE,
+    Decoding,
     corners_to_rect,
     decode,
     decode_batch,
@@ -18,6 +21,7 @@ from hrg_jax.grasp import (
     draw_targets,
     gaussian_blur,
     rect_to_corners,
+    spec_decoding,
     wrap_angle,
 )
 from hrg_jax.metrics import grasp_correct, rect_iou
@@ -262,6 +266,27 @@ def test_angle_power_ranks_a_peak_whose_angle_maps_agree_first() -> None:
         assert tuple(np.asarray(ranked.rects[0, :2])) == (46.0, 46.0)
         assert tuple(np.asarray(ranked.rects[1, :2])) == (16.0, 16.0)
         np.testing.assert_allclose(np.asarray(ranked.scores), np.asarray(by_q.scores)[::-1], rtol=1e-6)
+
+
+def test_decoding_is_read_from_model_json_as_a_run_writes_it() -> None:
+    """A model.json without the fields reads as the field's decoder (150, 1/2, Q alone); one
+    with them reads as written, and a run's config gives the record its model.json holds."""
+    from hrg_jax.config import TrainConfig
+
+    assert spec_decoding({}) == Decoding() == Decoding(WIDTH_SCALE, JAW_RATIO, ANGLE_POWER)
+    assert (WIDTH_SCALE, JAW_RATIO, ANGLE_POWER) == (150.0, 0.5, 0.0)
+    read = spec_decoding({"width_scale": 75, "jaw_ratio": 0.7, "angle_power": 0.25, "tta": "d4"})
+    assert read == Decoding(75.0, 0.7, 0.25) and all(type(v) is float for v in read)
+    cfg = TrainConfig(width_scale=75, jaw_ratio=0.7, angle_power=0.25)
+    assert cfg.decoding == read and spec_decoding(cfg.decoding._asdict()) == read
+    # the record's fields are decode_with_scores' own keywords, so **decoding._asdict() reaches it
+    maps = [jnp.zeros((16, 16)).at[6:10, 6:10].set(1.0), jnp.ones((16, 16)), jnp.zeros((16, 16)),
+            jnp.full((16, 16), 0.2)]
+    got = decode_with_scores(*maps, max_grasps=1, min_distance=2, **read._asdict())
+    field = decode_with_scores(*maps, max_grasps=1, min_distance=2, **Decoding()._asdict())
+    assert bool(got.valid[0]) and bool(field.valid[0])
+    length, jaw = (float(v) for v in got.rects[0, 3:])
+    np.testing.assert_allclose([length, jaw], [float(field.rects[0, 3]) * 75 / 150, 0.7 * length], rtol=1e-6)
 
 
 def test_decode_no_peak_and_nan_maps_are_invalid() -> None:

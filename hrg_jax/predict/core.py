@@ -86,13 +86,12 @@ def network_input(depth: jax.Array | None, rgb: jax.Array | None, protocol: Prot
 
 def decode(maps: dict[str, jax.Array], shape: tuple[int, int], protocol: Protocol, *, top_k: int,
            threshold: float = hgrasp.THRESHOLD, min_distance: int | None = None,
-           width_scale: float = hgrasp.WIDTH_SCALE, jaw_ratio: float = hgrasp.JAW_RATIO,
-           angle_power: float = hgrasp.ANGLE_POWER) -> hgrasp.Decoded:
-    """One image's maps [S,S] -> top_k rectangles in the source image's pixels (paper §II-A)."""
+           decoding: hgrasp.Decoding = hgrasp.Decoding()) -> hgrasp.Decoded:
+    """One image's maps [S,S] -> top_k rectangles in the source image's pixels (paper §II-A),
+    read as ``decoding`` says (the model's model.json, grasp.spec_decoding)."""
     md = min_distance_for(protocol.image_size) if min_distance is None else min_distance
     dec = hgrasp.decode_with_scores(*(maps[k] for k in MAPS), max_grasps=top_k, min_distance=md,
-                                    threshold=threshold, width_scale=width_scale, jaw_ratio=jaw_ratio,
-                                    angle_power=angle_power)
+                                    threshold=threshold, **decoding._asdict())
     rects = unwindow_rects(dec.rects, protocol.window(shape), protocol.image_size)
     return hgrasp.Decoded(jnp.where(dec.valid[:, None], rects, 0.0), dec.valid, dec.scores)
 
@@ -135,8 +134,7 @@ def camera_grasps(rects: jax.Array, depth: jax.Array, intr: jax.Array) -> dict[s
 def image_to_grasps(apply: Any, variables: Any, depth: jax.Array, rgb: jax.Array | None,
                     intrinsics: jax.Array, protocol: Protocol, *, top_k: int,
                     threshold: float = hgrasp.THRESHOLD, min_distance: int | None = None,
-                    width_scale: float = hgrasp.WIDTH_SCALE, jaw_ratio: float = hgrasp.JAW_RATIO,
-                    angle_power: float = hgrasp.ANGLE_POWER, with_maps: bool = False) -> dict[str, jax.Array]:
+                    decoding: hgrasp.Decoding = hgrasp.Decoding(), with_maps: bool = False) -> dict[str, jax.Array]:
     """Batched raw images (depth [B,H,W], rgb [B,H,W,3] or None, intrinsics [B,4]) -> grasp arrays.
 
     ``apply(variables, x_nhwc) -> {pos, cos, sin, width}`` is the network in evaluation mode.
@@ -147,8 +145,7 @@ def image_to_grasps(apply: Any, variables: Any, depth: jax.Array, rgb: jax.Array
     x = jax.vmap(prep)(depth, rgb) if rgb is not None else jax.vmap(lambda d: prep(d, None))(depth)
     out = apply(variables, x)
     dec = jax.vmap(lambda *m: decode(dict(zip(MAPS, m)), shape, protocol, top_k=top_k, threshold=threshold,
-                                     min_distance=min_distance, width_scale=width_scale,
-                                     jaw_ratio=jaw_ratio, angle_power=angle_power))(*(out[k] for k in MAPS))
+                                     min_distance=min_distance, decoding=decoding))(*(out[k] for k in MAPS))
     res = {"rects": dec.rects, "quality": dec.scores, "valid": dec.valid}
     res.update(jax.vmap(camera_grasps)(dec.rects, depth, intrinsics))
     if with_maps:

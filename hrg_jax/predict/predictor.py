@@ -63,9 +63,7 @@ class GraspPredictor:
         self.frame_windows = bool(frame_windows)
         self._by_shape: dict[tuple[int, int], GraspPredictor] = {}
         # how the maps are read (model.json; the field's 150 and 1/2 where it does not say)
-        decoding = hgrasp.spec_decoding(spec)
-        self.width_scale, self.jaw_ratio = decoding["width_scale"], decoding["jaw_ratio"]
-        self.angle_power = decoding["angle_power"]
+        self.decoding = hgrasp.spec_decoding(spec)
         self.tta = str(self.spec.get("tta", "none"))  # the model's test-time symmetry (hrg_jax.tta)
         check_group(self.tta)
         self._run = jax.jit(self._arrays_fn, static_argnames=("top_k", "with_maps"))
@@ -140,8 +138,7 @@ class GraspPredictor:
         apply = lambda v, x: symmetric_forward(lambda y: self.module.apply(v, y, train=False), x, self.tta)
         return core.image_to_grasps(apply, variables, depth, rgb, intr, self.protocol, top_k=top_k,
                                     threshold=self.threshold, min_distance=self.min_distance,
-                                    width_scale=self.width_scale, jaw_ratio=self.jaw_ratio,
-                                    angle_power=self.angle_power, with_maps=with_maps)
+                                    decoding=self.decoding, with_maps=with_maps)
 
     def check_inputs(self, depth: Any, rgb: Any, intrinsics: Any) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Checked batched (depth [B,H,W], rgb [B,H,W,3] or None, intrinsics [B,4]); clear errors."""
@@ -210,8 +207,7 @@ class GraspPredictor:
                 "top_k": int(top_k), "needs_rgb": needs_rgb, "input": self.protocol.input,
                 "model": self.spec["model"], "outputs": list(exported.OUTPUTS),
                 "calling_convention_version": exp.calling_convention_version,
-                "platforms": list(exp.platforms), "threshold": self.threshold, "width_scale": self.width_scale, "jaw_ratio": self.jaw_ratio,
-                "angle_power": self.angle_power, "tta": self.tta,
+                "platforms": list(exp.platforms), "threshold": self.threshold, **self.decoding._asdict(), "tta": self.tta,
                 "preprocess": {"image_size": self.protocol.image_size, "crop_size": self.protocol.crop_size,
                                "dataset": self.protocol.dataset, "level_depth": self.protocol.level}}
         (directory / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
