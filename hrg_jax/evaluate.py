@@ -30,7 +30,7 @@ from hrg_jax.losses import MAPS
 from hrg_jax.metrics import grasp_correct
 from hrg_jax.pipeline import make_split_loader, write_bad_log
 from hrg_jax.placement import Placement
-from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, enable_onednn, resolve_precision, \
+from hrg_jax.runtime import PRECISION_CHOICES, choose_precision, configure_xla, enable_onednn_for, resolve_precision, \
     use_compile_cache
 from hrg_jax.tta import GROUPS as TTA_GROUPS, symmetric_forward
 
@@ -315,6 +315,5 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = build_parser().parse_args(argv)
     if not args.path and not args.folds:
         build_parser().error("give a model directory or --folds")
-    if choose_precision(args.precision)[0] == "bfloat16":
-        enable_onednn()  # before the first jax computation (run() logs the choice)
+    enable_onednn_for(args.precision)  # before the first jax computation (run() logs the choice)
     return run(args)

@@ -151,6 +151,13 @@ def enable_onednn() -> bool:
     return True
 
 
+def enable_onednn_for(precision: str) -> bool:
+    """``enable_onednn()`` where the requested ``precision`` (auto, float32, bfloat16) runs
+    bfloat16 on this machine (choose_precision); the entry points call it with their
+    ``--precision`` before the first jax computation. True if oneDNN is then in effect."""
+    return choose_precision(precision)[0] == "bfloat16" and enable_onednn()
+
+
 def setup_cpu_jax(devices: int) -> None:
     """The simulator's process settings: a persistent compile cache, offscreen rendering and
     ``configure_xla(devices)`` (0: XLA's default device count), set in the environment before

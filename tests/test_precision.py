@@ -37,6 +37,23 @@ def test_onednn_flags_are_set_before_the_backend_starts_and_refused_after() -> N
     assert "cannot take effect" in out.stderr
 
 
+def test_onednn_is_enabled_for_a_precision_that_runs_bfloat16_only() -> None:
+    """enable_onednn_for: float32 leaves XLA's flags alone, bfloat16 (asked for) sets oneDNN's, and
+    auto does what choose_precision picks on this CPU."""
+    code = ("import os, json; from hrg_jax import runtime; got = {}\n"
+            "for p in ('float32', 'auto', 'bfloat16'):\n"
+            "    os.environ.pop('XLA_FLAGS', None); on = runtime.enable_onednn_for(p)\n"
+            "    got[p] = [on, os.environ.get('XLA_FLAGS', ''), runtime.choose_precision(p)[0]]\n"
+            "print(json.dumps(got))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, cwd=REPO_ROOT)
+    got = json.loads(out.stdout)
+    assert got["float32"] == [False, "", "float32"]
+    assert got["bfloat16"][0] is True and got["bfloat16"][1].split() == list(runtime.ONEDNN_FLAGS)
+    on, flags, chosen = got["auto"]
+    assert on == (chosen == "bfloat16") and (flags.split() == list(runtime.ONEDNN_FLAGS)) == on
+
+
 @pytest.mark.parametrize("form,kernel,stride,pad,cin", [("shift", 3, 1, 1, 16), ("im2col", 3, 2, 1, 16),
                                                          ("dot", 1, 1, 0, 16), ("im2col", 5, 2, 2, 3),
                                                          ("shift", 3, 1, 1, 4), ("im2col", 9, 3, 3, 1)])

@@ -98,15 +98,14 @@ def add(name: str, workdir: str, command: str, description: str, replace: bool =
 def score(name: str, key: str, flags: list[str], description: str = "") -> dict[str, Any]:
     """Evaluate the shipped weights with ``evaluate.py NAME FLAGS`` and record the figure as ``key``."""
     from hrg_jax.evaluate import build_parser, run
-    from hrg_jax.runtime import choose_precision, enable_onednn
+    from hrg_jax.runtime import enable_onednn_for
 
     absolute = [f for f in flags if Path(f).is_absolute()]
     if absolute:
         raise SystemExit(f"give data folders as relative paths (a card is shipped): {absolute}")
     with tempfile.TemporaryDirectory() as tmp:
         args = build_parser().parse_args([name, *flags, "--out", tmp])
-        if choose_precision(args.precision)[0] == "bfloat16":
-            enable_onednn()  # before the first jax computation, as evaluate.py's main does
+        enable_onednn_for(args.precision)  # before the first jax computation, as evaluate.py's main does
         info = shipped.check(name)
         res = run(args)
     figure = {"accuracy": res["accuracy"], "correct": round(res["accuracy"] * res["n_images"]),
